@@ -39,7 +39,7 @@ def test_demo_pipeline_tiny(tmp_path, tiny_dataset_dir):
 
 
 def test_cli_help_for_every_command():
-    for cmd in ("render", "train", "predict", "export", "evaluate", "demo", "baseline"):
+    for cmd in ("render", "train", "predict", "export", "evaluate", "demo", "baseline", "benchmark"):
         p = subprocess.run([sys.executable, "-m", "skinfree.cli", cmd, "--help"], capture_output=True, text=True,
                            env={"PYTHONPATH": str(REPO / "src"), "PATH": "/usr/bin:/bin"})
         assert p.returncode == 0 and "usage:" in p.stdout, (cmd, p.stderr)

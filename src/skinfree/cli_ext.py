@@ -183,8 +183,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_cmd_export)
 
-    try:
-        from skinfree.eval import runner  # noqa: F401
-    except ImportError:
-        return
+    from skinfree.eval import benchmark, runner
+
     runner.register_cli(sub)
+    benchmark.register_cli(sub)

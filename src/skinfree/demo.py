@@ -68,7 +68,8 @@ def run_demo(
     run.mkdir(parents=True, exist_ok=True)
     if not (run / "dataset.json").exists():
         record_run_dataset(run, data, cfg.model.image_size)
-    train_ds, val_ds = build_frame_datasets(data, cfg.model.image_size, cfg.data.val_split)
+    train_ds, val_ds = build_frame_datasets(data, cfg.model.image_size, cfg.data.val_split,
+                                           cfg.data.templates)
     for mod, name in (("pos", "train f_p"), ("nrm", "train f_n")):
         stage(name)
         resume = (run / "config.json").exists()
@@ -105,9 +106,9 @@ def run_demo(
     ds = GarmentDataset(data)
     cid = ds.clip_ids("test")[0]
     clip = ds.load_clip(cid)
-    from skinfree.eval.runner import _safe
+    from skinfree.eval.runner import prediction_path
 
-    pred = load_npz(report / "predictions" / _safe(methods[0].label) / f"{cid}.npz")["vertices"]
+    pred = load_npz(prediction_path(report, methods[0].label, cid))["vertices"]
     body = get_body()
     seq = GarmentSequence(pred, ds.template(clip.template).faces, clip.motion.fps, clip.garment_vertices,
                           ds.body_vertices(clip).numpy(), body.faces.numpy(), name=cid)

@@ -1,7 +1,8 @@
 """``skinfree evaluate``: every method on the held-out clips, every metric, a report laid out like the paper.
 
 Methods are folders: an image-transfer run (``skinfree train``; has ``dataset.json``) or a trained baseline
-(has ``baseline.json``). Predictions are cached per method and clip under ``REPORT/predictions`` (atomic), so
+(has ``baseline.json``). One label given for several folders that cover different garments (the paper trains
+one model per garment) makes one method: ``--runs lbs=B/tshirt lbs=B/dress``. Predictions are cached per method and clip under ``REPORT/predictions`` (atomic), so
 an interrupted evaluation resumes where it stopped.
 """
 
@@ -10,8 +11,9 @@ from __future__ import annotations
 import argparse
 import html
 import json
+import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,18 +24,39 @@ from skinfree.io import atomic_path, atomic_save_npz, atomic_write_json, atomic_
 METRICS = ("rmse_mm", "hausdorff_mm", "sted", "inside_pct")
 METRIC_TITLES = {"rmse_mm": "RMSE ↓", "hausdorff_mm": "Hausdorff ↓", "sted": "STED ↓", "inside_pct": "Inside % ↓"}
 FUSION_ABLATION = ("init", "init+Le", "init+Le+Lr", "full")
+log = logging.getLogger("skinfree.eval")
 
 
 @dataclass
 class Method:
     """A method to evaluate: ``label`` (report name), ``kind`` (ours | baseline), its folder and, for our
-    runs, the fusion preset; ``role`` is the baseline's registry name or ``ours``."""
+    runs, the fusion preset; ``role`` is the baseline's registry name or ``ours``.
+
+    ``templates`` are the garments it covers (None: every garment of the dataset); ``parts`` maps each
+    garment to its own folder when the method is one model per garment (then ``path`` is the first).
+    """
 
     label: str
     kind: str
     path: Path
     role: str
     fusion: str = "full"
+    templates: list[str] | None = None
+    parts: dict[str, Path] = field(default_factory=dict)
+
+    def covers(self, template: str) -> bool:
+        return self.templates is None or template in self.templates
+
+    def folder(self, template: str) -> Path:
+        """The folder whose model predicts garment ``template``."""
+        if not self.covers(template):
+            raise SkinfreeError(f"method {self.label!r} has no model for garment {template!r}")
+        return self.parts.get(template, self.path)
+
+    def to_json(self) -> dict:
+        return {"label": self.label, "kind": self.kind, "path": str(self.path), "role": self.role,
+                "fusion": self.fusion, "templates": self.templates,
+                "parts": {t: str(p) for t, p in self.parts.items()}}
 
 
 def parse_method(spec: str) -> Method:
@@ -42,10 +65,39 @@ def parse_method(spec: str) -> Method:
     p = Path(path)
     if (p / "baseline.json").exists():
         info = json.loads((p / "baseline.json").read_text())
-        return Method(label or p.name, "baseline", p, info.get("name", "baseline"))
+        tpl = (info.get("meta") or {}).get("template")
+        return Method(label or p.name, "baseline", p, info.get("name", "baseline"), templates=[tpl] if tpl else None)
     if (p / "dataset.json").exists() and (p / "config.json").exists():
-        return Method(label or p.name, "ours", p, "ours")
+        from skinfree.fusion.predict import run_templates
+
+        return Method(label or p.name, "ours", p, "ours", templates=run_templates(p))
     raise SkinfreeError(f"{p} is neither a training run (skinfree train) nor a trained baseline")
+
+
+def merge_methods(methods: list[Method]) -> list[Method]:
+    """Join methods that share a label into one method with a folder per garment (order kept)."""
+    groups: dict[str, list[Method]] = {}
+    for m in methods:
+        groups.setdefault(m.label, []).append(m)
+    out = []
+    for label, ms in groups.items():
+        if len(ms) == 1:
+            out.append(ms[0])
+            continue
+        if len({(m.kind, m.role, m.fusion) for m in ms}) != 1:
+            raise SkinfreeError(f"the folders labelled {label!r} hold different kinds of method")
+        parts: dict[str, Path] = {}
+        for m in ms:
+            if m.templates is None:
+                raise SkinfreeError(f"{m.path} covers every garment, so it cannot share the label {label!r} "
+                                    "with other folders")
+            for t in m.templates:
+                if t in parts:
+                    raise SkinfreeError(f"two folders labelled {label!r} both cover garment {t!r}: "
+                                        f"{parts[t]} and {m.path}")
+                parts[t] = m.path
+        out.append(replace(ms[0], templates=sorted(parts), parts=parts))
+    return out
 
 
 class _Predictors:
@@ -57,15 +109,40 @@ class _Predictors:
         if m.kind == "baseline":
             from skinfree.baselines.base import predict_baseline
 
-            return predict_baseline(m.path, clip.motion.poses, clip.motion.root_translation, clip.body_shape)
+            return predict_baseline(m.folder(clip.template), clip.motion.poses, clip.motion.root_translation, clip.body_shape)
         from skinfree.fusion.fuse import FusionConfig
         from skinfree.fusion.predict import GarmentPredictor
 
-        key = (str(m.path), m.fusion)
+        path = m.folder(clip.template)
+        key = (str(path), m.fusion)
         if key not in self._ours:
-            self._ours[key] = GarmentPredictor(m.path, self.data, FusionConfig.preset(m.fusion))
+            self._ours[key] = GarmentPredictor(path, self.data, FusionConfig.preset(m.fusion))
         gp = self._ours[key]
         return gp.predict(clip.template, clip.motion.poses, clip.motion.root_translation, clip.body_shape).vertices
+
+
+def prediction_path(report: str | os.PathLike, label: str, clip_id: str) -> Path:
+    """Where ``evaluate`` caches method ``label``'s prediction of a clip."""
+    return Path(report) / "predictions" / _safe(label) / f"{clip_id}.npz"
+
+
+def cache_predictions(m: Method, data: str | os.PathLike, report: str | os.PathLike, clip_ids: list[str],
+                      predictors: "_Predictors | None" = None) -> None:
+    """Predict the clips ``clip_ids`` of dataset ``data`` with ``m`` unless cached (atomic, resumable)."""
+    from skinfree.data.dataset import GarmentDataset
+
+    ds = GarmentDataset(data)
+    preds = predictors or _Predictors(Path(data))
+    for cid in clip_ids:
+        cache = prediction_path(report, m.label, cid)
+        if cache.exists():
+            continue
+        clip = ds.load_clip(cid)
+        v = np.asarray(preds.predict(m, clip), np.float32)
+        if v.shape != clip.garment_vertices.shape:
+            raise SkinfreeError(f"{m.label} predicted {v.shape} for clip {cid}, expected "
+                                f"{clip.garment_vertices.shape}")
+        atomic_save_npz(cache, vertices=v)
 
 
 def clip_metrics(pred: np.ndarray, gt: np.ndarray, faces: np.ndarray, body_v: np.ndarray, body_f: np.ndarray) -> dict:
@@ -91,8 +168,11 @@ def evaluate(
     fusion_ablation: bool = False,
     images: bool = True,
     progress: bool = True,
+    templates: list[str] | None = None,
 ) -> dict:
     """Evaluate ``methods`` on the test split of ``data``; write the report to ``out``; return the results.
+
+    ``templates`` restricts the evaluation to those garments (None: every garment all methods cover).
 
     Results: ``{"methods": [...], "clips": {clip: {"template", "garment_type", method label: metrics}}}``.
     """
@@ -102,22 +182,30 @@ def evaluate(
 
     ds = GarmentDataset(data)
     out = Path(out)
-    methods = list(methods)
+    methods = merge_methods(list(methods))
     if not methods:
         raise SkinfreeError("give at least one method (--runs)")
-    if len({m.label for m in methods}) != len(methods):
-        raise SkinfreeError("two methods share a label; name them LABEL=PATH")
     if fusion_ablation:
         for m in [m for m in methods if m.kind == "ours"][:1]:
-            methods += [Method(f"{m.label} [{f}]", "ours", m.path, "fusion:" + f, f) for f in FUSION_ABLATION[:-1]]
-    clips = ds.clip_ids("test")
+            methods += [replace(m, label=f"{m.label} [{f}]", role="fusion:" + f, fusion=f)
+                        for f in FUSION_ABLATION[:-1]]
+    clips = [c for c in ds.clip_ids("test") if templates is None or ds.planned_clips[c]["template"] in templates]
     if not clips:
         raise SkinfreeError(f"dataset {ds.root} has no finished test clip to evaluate on")
+    covered = [c for c in clips if all(m.covers(ds.planned_clips[c]["template"]) for m in methods)]
+    skipped = sorted({ds.planned_clips[c]["template"] for c in clips} - {ds.planned_clips[c]["template"]
+                                                                           for c in covered})
+    if not covered:
+        raise SkinfreeError(f"no garment of {ds.root} is covered by every method ("
+                            + "; ".join(f"{m.label}: {', '.join(m.templates or ['all'])}" for m in methods) + ")")
+    if skipped:
+        log.warning("not every method covers %s: those test clips are left out", ", ".join(skipped))
+    clips = covered
     from skinfree.body import get_body
 
     body = get_body(ds.manifest.get("body", "anny"))
     preds = _Predictors(Path(data))
-    results: dict = {"methods": [m.__dict__ | {"path": str(m.path)} for m in methods], "clips": {}}
+    results: dict = {"methods": [m.to_json() for m in methods], "clips": {}}
     bar = tqdm(total=len(clips) * len(methods), desc="evaluating", unit="clip", disable=not progress,
                dynamic_ncols=True)
     for cid in clips:
@@ -127,15 +215,8 @@ def evaluate(
         row = {"template": clip.template, "garment_type": tpl.garment_type, "frames": clip.num_frames}
         for m in methods:
             bar.set_postfix_str(f"{m.label} {cid}")
-            cache = out / "predictions" / _safe(m.label) / f"{cid}.npz"
-            if cache.exists():
-                v = load_npz(cache)["vertices"]
-            else:
-                v = np.asarray(preds.predict(m, clip), np.float32)
-                if v.shape != clip.garment_vertices.shape:
-                    raise SkinfreeError(f"{m.label} predicted {v.shape} for clip {cid}, expected "
-                                        f"{clip.garment_vertices.shape}")
-                atomic_save_npz(cache, vertices=v)
+            cache_predictions(m, data, out, [cid], preds)
+            v = load_npz(prediction_path(out, m.label, cid))["vertices"]
             row[m.label] = clip_metrics(v, clip.garment_vertices, tpl.faces, bv, body.faces.numpy())
             bar.update(1)
         results["clips"][cid] = row
@@ -298,11 +379,11 @@ def _side_by_side(results: dict, ds, out: Path, methods: list[Method]) -> list[P
         tpl = ds.template(clip.template)
         bv = ds.body_vertices(clip).numpy()[t : t + 1]
         vmax = max(1.0, max(float(np.max(np.linalg.norm(
-            load_npz(out / "predictions" / _safe(m.label) / f"{cid}.npz")["vertices"][t] - clip.garment_vertices[t],
+            load_npz(prediction_path(out, m.label, cid))["vertices"][t] - clip.garment_vertices[t],
             axis=-1))) * 1000 for m in shown))
         panels = []
         for m in shown:
-            v = load_npz(out / "predictions" / _safe(m.label) / f"{cid}.npz")["vertices"][t : t + 1]
+            v = load_npz(prediction_path(out, m.label, cid))["vertices"][t : t + 1]
             seq = GarmentSequence(v, tpl.faces, clip.motion.fps, clip.garment_vertices[t : t + 1], bv,
                                   body.faces.numpy(), name=f"{m.label}")
             panels.append(next(render_comparison_frames(seq, views=("front",), size=(240, 360), vmax_mm=vmax)))
@@ -318,10 +399,10 @@ def _side_by_side(results: dict, ds, out: Path, methods: list[Method]) -> list[P
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
-    methods = [parse_method(s) for s in a.runs]
+    methods = merge_methods([parse_method(s) for s in a.runs])
     res = evaluate(methods, a.data, a.out, fusion_ablation=a.fusion_ablation, images=not a.no_images,
                    progress=not a.quiet)
-    summary = summarize(res, [parse_method(s) for s in a.runs])
+    summary = summarize(res, methods)
     for g, ms in summary.items():
         for lab, d in ms.items():
             print(f"{g:<8} {lab:<24} RMSE {d['rmse_mm']:7.2f} mm  Hausdorff {d['hausdorff_mm']:7.2f} mm  "
@@ -333,7 +414,8 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 def register_cli(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("evaluate", help="evaluate runs and baselines on the test clips; write a report")
     e.add_argument("--runs", nargs="+", required=True, metavar="[LABEL=]PATH",
-                   help="training runs (skinfree train) and trained baselines")
+                   help="training runs (skinfree train) and trained baselines; repeat a label for one "
+                        "folder per garment")
     e.add_argument("--data", type=Path, required=True, help="dataset folder (its test split is used)")
     e.add_argument("--out", type=Path, required=True, help="report folder (resumable)")
     e.add_argument("--fusion-ablation", action="store_true",

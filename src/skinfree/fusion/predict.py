@@ -34,6 +34,15 @@ def record_run_dataset(run_dir: str | os.PathLike, dataset_dir: str | os.PathLik
     })
 
 
+def run_templates(run_dir: str | os.PathLike) -> list[str] | None:
+    """The garments a training run was restricted to (``data.templates``); None: all of its dataset."""
+    p = Path(run_dir) / "config.json"
+    if not p.exists():
+        return None
+    t = (read_json(p).get("data") or {}).get("templates")
+    return list(t) if t else None
+
+
 @dataclass
 class Prediction:
     """Predicted garment sequence.
@@ -87,6 +96,7 @@ class GarmentPredictor:
                                  meta["margin"], encoding=PositionEncoding.from_dict(meta["encoding"]))
         self.fusion = fusion or FusionConfig()
         self._fusers: dict = {}
+        self.templates: list[str] = run_templates(run) or list(meta.get("templates") or self.dataset.template_names)
 
     @property
     def dataset(self):
@@ -107,6 +117,8 @@ class GarmentPredictor:
         (T, V, 3, H, W) unit normals."""
         from skinfree.render.encoding import decode_normals
 
+        if template not in self.templates:
+            raise SkinfreeError(f"{self.run} was trained on {', '.join(self.templates)}, not on {template!r}")
         bimg = self.cache.render_body_images(body_vertices, root_transform, template, body_shape)
         timg = self.cache.template_images(template)
         out = self.net.predict(template, {"pos": timg["template_pos"], "nrm": timg["template_nrm"]},

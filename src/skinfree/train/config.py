@@ -26,6 +26,8 @@ class DataConfig:
         train_max_frames: train on at most this many frames, evenly spaced (None: all).
         cache: keep each frame's images in memory after first use (rendering is the slow part).
         num_workers: DataLoader worker processes for the first pass (0: in the main process).
+        templates: train and validate on these garments only (None: every garment of the dataset). The
+            paper trains one model per garment; one model over several garments also works.
     """
 
     val_split: str | None = "test"
@@ -33,6 +35,7 @@ class DataConfig:
     train_max_frames: int | None = None
     cache: bool = True
     num_workers: int = 0
+    templates: list[str] | None = None
 
 
 @dataclass

@@ -133,9 +133,10 @@ class SampleSchedule:
             yield self.local_batch(t, rank, world)
 
 
-def build_frame_datasets(data_dir: str | os.PathLike, image_size: int, val_split: str | None
-                         ) -> tuple[Dataset, Dataset | None]:
-    """Training (split ``train``) and validation datasets of rendered frames from a dataset folder."""
+def build_frame_datasets(data_dir: str | os.PathLike, image_size: int, val_split: str | None,
+                         templates: list[str] | None = None) -> tuple[Dataset, Dataset | None]:
+    """Training (split ``train``) and validation datasets of rendered frames from a dataset folder,
+    restricted to the garments ``templates`` (None: all)."""
     from skinfree.data.dataset import GarmentDataset
 
     try:
@@ -143,12 +144,17 @@ def build_frame_datasets(data_dir: str | os.PathLike, image_size: int, val_split
     except ImportError as e:  # pragma: no cover - the renderer is part of the package
         raise SkinfreeError(f"the frame renderer is unavailable ({e})") from None
     ds = GarmentDataset(data_dir)
-    train = FrameImageDataset(ds, "train", image_size)
+    if templates is not None:
+        unknown = sorted(set(templates) - set(ds.template_names))
+        if unknown or not templates:
+            raise SkinfreeError(f"data.templates names {unknown or 'no garment'}; dataset {data_dir} has "
+                                f"{', '.join(ds.template_names)}")
+    train = FrameImageDataset(ds, "train", image_size, templates=templates)
     if len(train) == 0:
         raise SkinfreeError(f"dataset {data_dir} has no finished training clips")
     val = None
     if val_split:
-        val = FrameImageDataset(ds, val_split, image_size)
+        val = FrameImageDataset(ds, val_split, image_size, templates=templates)
         if len(val) == 0:
             raise SkinfreeError(f"dataset {data_dir} has no finished {val_split!r} clips to validate on "
                                 f"(set data.val_split=null to train without validation)")

@@ -447,7 +447,8 @@ def train_cli(config_path: str | os.PathLike | None, data_dir: str | os.PathLike
     if config_path is not None or not resume:
         cfg = make_train_config(config_path, list(overrides))
     cfg = prepare_run(out_dir, cfg, resume, overrides)
-    train_ds, val_ds = build_frame_datasets(data_dir, cfg.model.image_size, cfg.data.val_split)
+    train_ds, val_ds = build_frame_datasets(data_dir, cfg.model.image_size, cfg.data.val_split,
+                                           cfg.data.templates)
     train_ds = evenly_spaced(train_ds, cfg.data.train_max_frames)
     if val_ds is not None:
         val_ds = evenly_spaced(val_ds, cfg.data.val_max_frames)

@@ -1,0 +1,387 @@
+"""``skinfree benchmark``: the paper's comparison end to end on one dataset preset, resumable.
+
+Stages: simulate the preset -> train every method on every garment (one model per garment, as in the
+paper's protocol) -> predict the held-out clips -> ``skinfree evaluate`` -> report. Each unit of work
+(one method on one garment, one method's predictions of one garment) is skipped when its output is already
+complete, and the units run in ``jobs`` worker processes of one torch thread each, so a 2-core machine
+trains two models at once. Folder::
+
+    OUT/data/                     the simulated dataset (unless --data names one)
+    OUT/models/GARMENT/METHOD/    a training run (ours, network ablations) or a trained baseline
+    OUT/report/                   report.md, report.html, metrics.json, predictions/, plots/, images/
+    OUT/summary.json              settings, seconds per unit, mean metrics per garment and method
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+from skinfree.errors import SkinfreeError
+from skinfree.io import atomic_write_json, read_json
+
+log = logging.getLogger("skinfree.benchmark")
+
+
+@dataclass(frozen=True)
+class BenchMethod:
+    """One row of the comparison: ``kind`` is ``train`` (our networks, with ``overrides`` of the training
+    config) or ``baseline`` (a registered baseline called ``role``)."""
+
+    name: str
+    label: str
+    kind: str
+    role: str
+    overrides: tuple[str, ...] = ()
+    networks: int = 2  # image-transfer networks it trains (cost weight)
+
+
+def _methods() -> dict[str, BenchMethod]:
+    from skinfree.baselines.ablations import NETWORK_ABLATIONS
+
+    ms = [
+        BenchMethod("ours", "skinfree (ours)", "train", "ours"),
+        BenchMethod("lbs", "LBS + displacement", "baseline", "lbs", networks=0),
+        BenchMethod("mlp3d", "3D MLP", "baseline", "mlp3d", networks=0),
+        BenchMethod("gcn3d", "3D GCN", "baseline", "gcn3d", networks=0),
+        BenchMethod("it_lbs", "IT + LBS", "baseline", "it_lbs"),
+        BenchMethod("lbs_it", "LBS + IT", "baseline", "lbs_it"),
+        BenchMethod("auto_uv", "Auto-UV", "baseline", "auto_uv"),
+    ]
+    labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder"}
+    ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
+    return {m.name: m for m in ms}
+
+
+METHODS = _methods()
+IMAGE_BASELINES = ("it_lbs", "lbs_it", "auto_uv")
+
+
+@dataclass
+class BenchmarkConfig:
+    """Settings of one benchmark.
+
+    Attributes:
+        preset: dataset preset to simulate (ignored when ``data`` is given).
+        data: an existing dataset folder to benchmark on instead of simulating one.
+        methods: method names (see :data:`METHODS`); ``ours`` is always included.
+        garments: garments (templates) to compare on (None: all of the dataset).
+        train_config: training config of our networks and of the image baselines (YAML path or preset).
+        iterations: optimiser steps of every image-transfer network (None: the config's).
+        train_overrides: extra ``key=value`` overrides of that training config.
+        baseline_overrides: ``NAME.key=value`` settings of the baselines (``lbs.steps=500``).
+        fusion_ablation: also evaluate our model with fusion stages switched off (Table 4, right).
+        images: side-by-side pictures in the report.
+    """
+
+    preset: str = "benchmark"
+    data: str | None = None
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    garments: list[str] | None = None
+    train_config: str = "cpu"
+    iterations: int | None = 1200
+    train_overrides: list[str] = field(default_factory=list)
+    baseline_overrides: list[str] = field(default_factory=list)
+    fusion_ablation: bool = True
+    images: bool = True
+
+    def validate(self) -> None:
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise SkinfreeError(f"unknown benchmark method {unknown[0]!r} (available: {', '.join(METHODS)})")
+        if "ours" not in self.methods:
+            self.methods = ["ours", *self.methods]
+        if self.iterations is not None and self.iterations < 1:
+            raise SkinfreeError("iterations must be >= 1")
+        for o in self.baseline_overrides:
+            name = o.split(".", 1)[0]
+            if "." not in o or "=" not in o or name not in METHODS or METHODS[name].kind != "baseline":
+                raise SkinfreeError(f"baseline setting {o!r} must read NAME.key=value with NAME one of "
+                                    + ", ".join(n for n, m in METHODS.items() if m.kind == "baseline"))
+
+    def baseline_settings(self, name: str) -> list[str]:
+        return [o.split(".", 1)[1] for o in self.baseline_overrides if o.split(".", 1)[0] == name]
+
+    def network_overrides(self) -> list[str]:
+        its = [f"iterations={self.iterations}"] if self.iterations is not None else []
+        return [*its, *self.train_overrides]
+
+
+# ------------------------------------------------------------------------------------------ work units
+def _worker_init(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+    logging.getLogger("skinfree").setLevel(logging.WARNING)
+    from skinfree._warp import init_warp
+
+    init_warp()
+
+
+def _train_unit(method: str, garment: str, data: str, out: str, cfg: BenchmarkConfig) -> float:
+    """Train ``method`` on ``garment`` into ``out`` (or finish it); returns seconds spent."""
+    t0 = time.perf_counter()
+    m = METHODS[method]
+    if m.kind == "train":
+        from skinfree.fusion.predict import record_run_dataset
+        from skinfree.train.config import make_train_config
+        from skinfree.train.data import build_frame_datasets, evenly_spaced
+        from skinfree.train.trainer import train
+
+        over = [*cfg.network_overrides(), *m.overrides, f"data.templates=[{garment}]"]
+        tc = make_train_config(cfg.train_config, over)
+        run = Path(out)
+        run.mkdir(parents=True, exist_ok=True)
+        if not (run / "dataset.json").exists():
+            record_run_dataset(run, data, tc.model.image_size)
+        train_ds, val_ds = build_frame_datasets(data, tc.model.image_size, tc.data.val_split, tc.data.templates)
+        train_ds = evenly_spaced(train_ds, tc.data.train_max_frames)
+        if val_ds is not None:
+            val_ds = evenly_spaced(val_ds, tc.data.val_max_frames)
+        resume = (run / "config.json").exists()
+        train(tc, train_ds, val_ds, run, modality="both", resume=resume, quiet=True)
+    else:
+        from skinfree.baselines.base import fit_baseline_cli
+
+        conf: dict = {}
+        if m.role in IMAGE_BASELINES:
+            conf = {"train_config": cfg.train_config, "train_overrides": cfg.network_overrides()}
+        fit_baseline_cli(m.role, data, garment, out, config=conf, overrides=cfg.baseline_settings(method),
+                         progress=False)
+    return time.perf_counter() - t0
+
+
+def _predict_unit(method: dict, data: str, report: str, clip_ids: list[str]) -> float:
+    """Cache ``method``'s predictions of ``clip_ids`` under ``report``; returns seconds spent."""
+    from skinfree.eval.runner import Method, cache_predictions
+
+    t0 = time.perf_counter()
+    m = Method(**{**method, "path": Path(method["path"]), "parts": {k: Path(v) for k, v in method["parts"].items()}})
+    cache_predictions(m, data, report, clip_ids)
+    return time.perf_counter() - t0
+
+
+def fingerprint(folder: Path) -> str | None:
+    """Identity of a trained model's weights (None while it is unfinished): changes when it is retrained."""
+    files = [folder / "baseline.json"] if (folder / "baseline.json").exists() else \
+        [folder / "pos" / "state.json", folder / "nrm" / "state.json"]
+    if not all(f.exists() for f in files):
+        return None
+    h = hashlib.sha1()
+    for f in files:
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _is_trained(m: BenchMethod, folder: Path, cfg: BenchmarkConfig) -> bool:
+    """Whether both networks of a training run reached their iterations (baselines check themselves)."""
+    if m.kind == "baseline":
+        return False
+    from skinfree.train.config import make_train_config
+
+    want = make_train_config(cfg.train_config, [*cfg.network_overrides(), *m.overrides]).iterations
+    for mod in ("pos", "nrm"):
+        p = folder / mod / "state.json"
+        if not p.exists() or int(read_json(p).get("step", 0)) < want:
+            return False
+    return True
+
+
+# ------------------------------------------------------------------------------------------ runner
+def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *, jobs: int = 2,
+                  threads: int | None = None, progress: bool = True) -> dict:
+    """Run (or finish) the benchmark into ``out``; returns the summary written to ``OUT/summary.json``.
+
+    ``jobs`` worker processes of ``threads`` torch threads each (default: the cores shared out). More
+    threads than free cores makes torch's spinning thread pool very slow, so share a busy machine by jobs.
+    """
+    from tqdm import tqdm
+
+    from skinfree.data.dataset import GarmentDataset
+    from skinfree.eval.runner import FUSION_ABLATION, Method, _safe, evaluate, prediction_path, summarize
+
+    cfg = cfg or BenchmarkConfig()
+    cfg.validate()
+    if jobs < 1:
+        raise SkinfreeError("jobs must be >= 1")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    logging.getLogger("skinfree").setLevel(logging.WARNING)
+    t_start = time.perf_counter()
+    seconds: dict[str, float] = {}
+    summary_path = out / "summary.json"
+    if summary_path.exists():
+        seconds = dict(read_json(summary_path).get("seconds", {}))
+
+    # 1. ground truth
+    if cfg.data is None:
+        from skinfree.data.generate import generate
+
+        data = out / "data"
+        t0 = time.perf_counter()
+        s = generate(cfg.preset, data, jobs=jobs, progress=progress)
+        if s["failed"]:
+            raise SkinfreeError(f"simulation failed for {', '.join(s['failed'])}: see {data}/clips/*.failed.json")
+        seconds["simulate"] = seconds.get("simulate", 0.0) + time.perf_counter() - t0
+    else:
+        data = Path(cfg.data)
+    ds = GarmentDataset(data)
+    garments = cfg.garments or ds.template_names
+    missing = sorted(set(garments) - set(ds.template_names))
+    if missing:
+        raise SkinfreeError(f"dataset {data} has no garment {missing[0]!r} (it has {', '.join(ds.template_names)})")
+    for g in garments:
+        for split in ("train", "test"):
+            if not ds.clip_ids(split=split, template=g):
+                raise SkinfreeError(f"dataset {data} has no finished {split} clip of {g!r}; finish it with "
+                                    f"skinfree data generate")
+
+    methods = [METHODS[n] for n in cfg.methods]
+    folders = {(m.name, g): out / "models" / g / m.name for m in methods for g in garments}
+    ctx = get_context("spawn")
+    threads = threads or max(1, (os.cpu_count() or 1) // jobs)
+
+    def run_units(units: list[tuple[str, tuple, float]], desc: str, fn) -> None:
+        if not units:
+            return
+        bar = tqdm(total=sum(w for _, _, w in units), desc=desc, unit="", disable=not progress,
+                   bar_format="{l_bar}{bar}| {elapsed}<{remaining} {postfix}", dynamic_ncols=True)
+        units = sorted(units, key=lambda u: -u[2])  # longest first packs the workers best
+        with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(threads,)) as pool:
+            pending = {pool.submit(fn, *args): (key, w) for key, args, w in units}
+            try:
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        key, w = pending.pop(f)
+                        try:
+                            seconds[key] = seconds.get(key, 0.0) + f.result()
+                        except SkinfreeError as e:
+                            raise SkinfreeError(f"{key}: {e}") from None
+                        bar.update(w)
+                        bar.set_postfix_str(key)
+                        _save_summary(out, cfg, seconds, None)
+            except BaseException:
+                for f in pending:
+                    f.cancel()
+                raise
+        bar.close()
+
+    # 2. models
+    units = []
+    for m in methods:
+        for g in garments:
+            folder = folders[(m.name, g)]
+            if m.kind == "train" and _is_trained(m, folder, cfg):
+                continue
+            done = m.kind == "baseline" and (folder / "baseline.json").exists()
+            weight = 1.0 if done else 30.0 + 120.0 * m.networks  # rough seconds, to weight the bar
+            units.append((f"train {g} {m.name}", (m.name, g, str(data), str(folder), cfg), weight))
+    run_units(units, "training", _train_unit)
+
+    # 3. predictions (cached; stale ones of a retrained model are dropped first)
+    report = out / "report"
+    fp_path = report / "fingerprints.json"
+    old_fp = read_json(fp_path) if fp_path.exists() else {}
+    new_fp: dict[str, str | None] = {}
+    test = {g: ds.clip_ids(split="test", template=g) for g in garments}
+    eval_methods: list[Method] = []
+    for m in methods:
+        parts = {g: folders[(m.name, g)] for g in garments}
+        kind = "ours" if m.kind == "train" else "baseline"
+        eval_methods.append(Method(m.label, kind, parts[garments[0]], m.role, templates=list(garments), parts=parts))
+    ours = eval_methods[0]
+    all_methods = list(eval_methods)
+    if cfg.fusion_ablation:
+        from dataclasses import replace
+
+        all_methods += [replace(ours, label=f"{ours.label} [{f}]", role="fusion:" + f, fusion=f)
+                        for f in FUSION_ABLATION[:-1]]
+    units = []
+    for m in all_methods:
+        for g in garments:
+            key = f"{m.label}|{g}"
+            new_fp[key] = fingerprint(m.parts[g])
+            if new_fp[key] is None:
+                raise SkinfreeError(f"{m.parts[g]} is not a finished model")
+            if old_fp.get(key) != new_fp[key]:
+                for cid in test[g]:
+                    prediction_path(report, m.label, cid).unlink(missing_ok=True)
+            todo = [c for c in test[g] if not prediction_path(report, m.label, c).exists()]
+            if todo:
+                w = len(todo) * (4.0 if m.kind == "ours" else 0.2)
+                units.append((f"predict {g} {_safe(m.label)}", (m.to_json(), str(data), str(report), todo), w))
+    atomic_write_json(fp_path, new_fp)
+    run_units(units, "predicting", _predict_unit)
+
+    # 4. metrics and report (every prediction is cached by now)
+    t0 = time.perf_counter()
+    res = evaluate(eval_methods, data, report, fusion_ablation=cfg.fusion_ablation, images=cfg.images,
+                   progress=progress, templates=list(garments))
+    seconds["evaluate"] = time.perf_counter() - t0
+    metrics = summarize(res, all_methods)
+    summary = _save_summary(out, cfg, seconds, metrics, total=time.perf_counter() - t_start)
+    return summary
+
+
+def _save_summary(out: Path, cfg: BenchmarkConfig, seconds: dict, metrics: dict | None,
+                  total: float | None = None) -> dict:
+    from skinfree.config import config_to_dict
+
+    s = {"settings": config_to_dict(cfg), "seconds": {k: round(v, 1) for k, v in seconds.items()},
+         "report": str(out / "report" / "report.md")}
+    if metrics is not None:
+        s["metrics"] = metrics
+    if total is not None:
+        s["seconds_this_call"] = round(total, 1)
+    atomic_write_json(out / "summary.json", s)
+    return s
+
+
+def format_summary(s: dict) -> str:
+    lines = []
+    for g, ms in (s.get("metrics") or {}).items():
+        for lab, d in ms.items():
+            lines.append(f"{g:<8} {lab:<32} RMSE {d['rmse_mm']:7.2f} mm  Hausdorff {d['hausdorff_mm']:7.2f} mm  "
+                         f"STED {d['sted']:.4f}  inside {d['inside_pct']:.2f}%")
+    lines.append(f"report: {s['report']} (and report.html)")
+    return "\n".join(lines)
+
+
+def _cmd_benchmark(a: argparse.Namespace) -> int:
+    cfg = BenchmarkConfig(preset=a.preset, data=str(a.data) if a.data else None,
+                          methods=a.methods or list(METHODS), garments=a.garments, train_config=a.config,
+                          iterations=a.iterations, train_overrides=a.set or [],
+                          baseline_overrides=a.baseline_set or [],
+                          fusion_ablation=not a.no_fusion_ablation, images=not a.no_images)
+    s = run_benchmark(a.out, cfg, jobs=a.jobs, progress=not a.quiet)
+    print(format_summary(s))
+    return 0
+
+
+def register_cli(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser("benchmark", help="simulate, train every method, evaluate and report (resumable)",
+                       description="Simulate a dataset preset, train every method on every garment, "
+                       "predict the held-out clips and write the paper-style report. Re-running continues.")
+    b.add_argument("--out", type=Path, default=Path("runs/benchmark"), help="benchmark folder (resumable)")
+    b.add_argument("--preset", default="benchmark", help="dataset preset to simulate")
+    b.add_argument("--data", type=Path, help="benchmark an existing dataset instead of simulating the preset")
+    b.add_argument("--methods", nargs="+", metavar="NAME", help=f"subset of: {', '.join(METHODS)} (default all)")
+    b.add_argument("--garments", nargs="+", metavar="NAME", help="subset of the dataset's garments")
+    b.add_argument("--config", default="cpu", help="training config of the image-transfer networks")
+    b.add_argument("--iterations", type=int, default=1200, help="steps per image-transfer network")
+    b.add_argument("--set", action="append", metavar="KEY=VALUE", help="training-config override")
+    b.add_argument("--baseline-set", action="append", metavar="NAME.KEY=VALUE",
+                   help="baseline setting, e.g. lbs.steps=500")
+    b.add_argument("--jobs", type=int, default=2, help="worker processes")
+    b.add_argument("--no-fusion-ablation", action="store_true", help="skip the fusion-loss ablation")
+    b.add_argument("--no-images", action="store_true", help="tables and plots only")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=_cmd_benchmark)

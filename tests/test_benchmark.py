@@ -1,0 +1,92 @@
+"""`skinfree benchmark` end to end on the tiny dataset: every stage, the report, resume and invalidation."""
+
+import json
+
+import numpy as np
+import pytest
+
+from skinfree.errors import SkinfreeError
+
+_TRAIN = ["batch_size=2", "data.train_max_frames=4", "data.val_split=null", "ckpt_every=1"]
+
+
+def _cfg(data, iterations=3, fusion_ablation=True):
+    from skinfree.eval.benchmark import BenchmarkConfig
+
+    return BenchmarkConfig(data=str(data), methods=["ours", "lbs", "mlp3d"], iterations=iterations,
+                           train_overrides=list(_TRAIN), baseline_overrides=["lbs.steps=30", "mlp3d.steps=30"],
+                           fusion_ablation=fusion_ablation, images=False)
+
+
+def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
+    from skinfree.eval.benchmark import run_benchmark
+    from skinfree.eval.runner import prediction_path
+
+    out = tmp_path / "bench"
+    s = run_benchmark(out, _cfg(tiny_dataset_dir), jobs=1, threads=1, progress=False)
+    md = (out / "report" / "report.md").read_text()
+    labels = ["skinfree (ours)", "LBS + displacement", "3D MLP"]
+    for lab in labels + ["Table 1/2", "Table 4 (right)", "skinfree (ours) [init]"]:
+        assert lab in md, lab
+    m = s["metrics"]["tshirt"]
+    for lab in labels:
+        assert np.isfinite(m[lab]["rmse_mm"]) and 0 < m[lab]["rmse_mm"] < 200, lab
+    run = out / "models" / "tshirt" / "ours"
+    assert json.loads((run / "config.json").read_text())["data"]["templates"] == ["tshirt"]
+    assert json.loads((run / "pos" / "state.json").read_text())["step"] == 3
+    assert (out / "models" / "tshirt" / "lbs" / "baseline.json").exists()
+
+    cid = "tshirt__s0__armraise_01"
+    stamp = {lab: prediction_path(out / "report", lab, cid).stat().st_mtime_ns for lab in labels}
+    model_stamp = (out / "models" / "tshirt" / "lbs" / "baseline.json").stat().st_mtime_ns
+    s2 = run_benchmark(out, _cfg(tiny_dataset_dir), jobs=1, threads=1, progress=False)  # all done: reused
+    assert s2["metrics"] == s["metrics"]
+    assert {lab: prediction_path(out / "report", lab, cid).stat().st_mtime_ns for lab in labels} == stamp
+    assert (out / "models" / "tshirt" / "lbs" / "baseline.json").stat().st_mtime_ns == model_stamp
+
+    # more iterations: our networks continue training and only their predictions are redone
+    s3 = run_benchmark(out, _cfg(tiny_dataset_dir, iterations=4, fusion_ablation=False), jobs=1, threads=1,
+                       progress=False)
+    assert json.loads((run / "nrm" / "state.json").read_text())["step"] == 4
+    assert prediction_path(out / "report", labels[0], cid).stat().st_mtime_ns != stamp[labels[0]]
+    for lab in labels[1:]:
+        assert prediction_path(out / "report", lab, cid).stat().st_mtime_ns == stamp[lab]
+        assert s3["metrics"]["tshirt"][lab] == s["metrics"]["tshirt"][lab]
+
+
+def test_benchmark_refuses_bad_settings(tmp_path, tiny_dataset_dir):
+    from skinfree.eval.benchmark import BenchmarkConfig, run_benchmark
+
+    with pytest.raises(SkinfreeError, match="unknown benchmark method"):
+        run_benchmark(tmp_path, BenchmarkConfig(data=str(tiny_dataset_dir), methods=["nope"]), progress=False)
+    with pytest.raises(SkinfreeError, match="no garment 'dress'"):
+        run_benchmark(tmp_path, BenchmarkConfig(data=str(tiny_dataset_dir), garments=["dress"]), progress=False)
+    with pytest.raises(SkinfreeError, match="NAME.key=value"):
+        run_benchmark(tmp_path, BenchmarkConfig(data=str(tiny_dataset_dir), baseline_overrides=["steps=3"]),
+                      progress=False)
+
+
+def test_evaluate_merges_one_folder_per_garment(tmp_path):
+    from pathlib import Path
+
+    from skinfree.eval.runner import Method, merge_methods
+
+    a = Method("lbs", "baseline", Path("a"), "lbs", templates=["tshirt"])
+    b = Method("lbs", "baseline", Path("b"), "lbs", templates=["dress"])
+    (m,) = merge_methods([a, b])
+    assert m.folder("tshirt") == Path("a") and m.folder("dress") == Path("b") and not m.covers("pants")
+    with pytest.raises(SkinfreeError, match="no model for garment"):
+        m.folder("pants")
+    with pytest.raises(SkinfreeError, match="both cover"):
+        merge_methods([a, Method("lbs", "baseline", Path("c"), "lbs", templates=["tshirt"])])
+    with pytest.raises(SkinfreeError, match="different kinds"):
+        merge_methods([a, Method("lbs", "ours", Path("d"), "ours", templates=["dress"])])
+
+
+def test_training_data_restricted_to_garments(tiny_dataset_dir):
+    from skinfree.train.data import build_frame_datasets
+
+    train, val = build_frame_datasets(tiny_dataset_dir, 32, "test", ["tshirt"])
+    assert len(train) == 16 and len(val) == 16
+    with pytest.raises(SkinfreeError, match="data.templates names"):
+        build_frame_datasets(tiny_dataset_dir, 32, "test", ["dress"])
