@@ -273,3 +273,24 @@ def test_frames_of_one_garment_share_one_template_encoding():
     calls.clear()
     predict_views(net, tmpl, body, names=["a"] * 4)
     assert calls == [8]
+
+
+def test_cross_attention_position_code():
+    from skinfree.model.refine import Attention, Refiner, sincos_2d
+
+    torch.manual_seed(0)
+    attn = Attention(32, 4)
+    g = torch.randn(1, 1, 32).expand(2, 16, 32)  # the same garment token at every cell
+    b = torch.randn(2, 16, 32)
+    plain = attn(g, b)
+    assert torch.allclose(plain, plain[:, :1].expand_as(plain), atol=1e-6)  # no way to tell cells apart
+    coded = attn(g, b, sincos_2d(4, 32))
+    assert (coded - coded[:, :1]).abs().amax() > 1e-3
+    assert torch.allclose(attn(g, b, torch.zeros(16, 32)), plain, atol=1e-6)
+    # a fixed buffer, not a parameter: checkpoints of both settings load into each other
+    a, c = Refiner(32, 1, 4, 2.0, True), Refiner(32, 1, 4, 2.0, True, grid=4)
+    assert a.state_dict().keys() == c.state_dict().keys()
+    with pytest.raises(SkinfreeError, match="position code is for 16 tokens"):
+        c(torch.randn(1, 9, 32), torch.randn(1, 9, 32))
+    with pytest.raises(SkinfreeError, match="divisible by 4"):
+        sincos_2d(4, 30)

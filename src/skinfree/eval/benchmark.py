@@ -139,9 +139,9 @@ def _train_unit(method: str, garment: str, data: str, out: str, cfg: BenchmarkCo
         tc = make_train_config(cfg.train_config, over)
         run = Path(out)
         run.mkdir(parents=True, exist_ok=True)
-        if not (run / "dataset.json").exists():
-            record_run_dataset(run, data, tc.model.image_size)
         train_ds, val_ds = build_frame_datasets(data, tc.model.image_size, tc.data.val_split, tc.data.templates)
+        if not (run / "dataset.json").exists():
+            record_run_dataset(run, data, tc.model.image_size, encoding=train_ds.encoding())
         train_ds = evenly_spaced(train_ds, tc.data.train_max_frames)
         if val_ds is not None:
             val_ds = evenly_spaced(val_ds, tc.data.val_max_frames)
@@ -238,10 +238,11 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     if missing:
         raise SkinfreeError(f"dataset {data} has no garment {missing[0]!r} (it has {', '.join(ds.template_names)})")
     for g in garments:
-        for split in ("train", "test"):
-            if not ds.clip_ids(split=split, template=g):
-                raise SkinfreeError(f"dataset {data} has no finished {split} clip of {g!r}; finish it with "
-                                    f"skinfree data generate")
+        planned = [c for c, info in ds.planned_clips.items() if info["template"] == g]
+        unfinished = sorted(set(planned) - set(ds.clip_ids(split=None, template=g)))
+        if unfinished:
+            raise SkinfreeError(f"{len(unfinished)} of the {len(planned)} clips of {g!r} in {data} are not "
+                                f"simulated yet (e.g. {unfinished[0]}); finish them with skinfree data generate")
 
     methods = [METHODS[n] for n in cfg.methods]
     folders = {(m.name, g): out / "models" / g / m.name for m in methods for g in garments}
@@ -282,7 +283,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
             if m.kind == "train" and _is_trained(m, folder, cfg):
                 continue
             done = m.kind == "baseline" and (folder / "baseline.json").exists()
-            weight = 1.0 if done else 30.0 + 120.0 * m.networks  # rough seconds, to weight the bar
+            weight = 1 if done else 30 + 120 * m.networks  # rough seconds, to weight the bar
             units.append((f"train {g} {m.name}", (m.name, g, str(data), str(folder), cfg), weight))
     run_units(units, "training", _train_unit)
 
@@ -290,7 +291,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     report = out / "report"
     fp_path = report / "fingerprints.json"
     old_fp = read_json(fp_path) if fp_path.exists() else {}
-    new_fp: dict[str, str | None] = {}
+    new_fp: dict[str, str | None] = dict(old_fp)  # other garments' entries stay
     test = {g: ds.clip_ids(split="test", template=g) for g in garments}
     eval_methods: list[Method] = []
     for m in methods:
@@ -316,7 +317,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
                     prediction_path(report, m.label, cid).unlink(missing_ok=True)
             todo = [c for c in test[g] if not prediction_path(report, m.label, c).exists()]
             if todo:
-                w = len(todo) * (4.0 if m.kind == "ours" else 0.2)
+                w = len(todo) * (20 if m.kind == "ours" or m.role in IMAGE_BASELINES else 1)
                 units.append((f"predict {g} {_safe(m.label)}", (m.to_json(), str(data), str(report), todo), w))
     atomic_write_json(fp_path, new_fp)
     run_units(units, "predicting", _predict_unit)

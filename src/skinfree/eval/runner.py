@@ -386,7 +386,8 @@ def _side_by_side(results: dict, ds, out: Path, methods: list[Method]) -> list[P
             v = load_npz(prediction_path(out, m.label, cid))["vertices"][t : t + 1]
             seq = GarmentSequence(v, tpl.faces, clip.motion.fps, clip.garment_vertices[t : t + 1], bv,
                                   body.faces.numpy(), name=f"{m.label}")
-            panels.append(next(render_comparison_frames(seq, views=("front",), size=(240, 360), vmax_mm=vmax)))
+            panels.append(next(render_comparison_frames(seq, views=("front",), size=(240, 360), vmax_mm=vmax,
+                                                        frame_offset=t, clip_frames=clip.num_frames)))
         if not panels:
             continue
         w = max(p.shape[1] for p in panels)

@@ -19,11 +19,16 @@ from skinfree.io import atomic_write_json, read_json
 RUN_DATA_FILE = "dataset.json"
 
 
-def record_run_dataset(run_dir: str | os.PathLike, dataset_dir: str | os.PathLike, image_size: int) -> None:
-    """Write ``RUN/dataset.json``: the dataset, resolution, camera framing and position encoding of a run."""
+def record_run_dataset(run_dir: str | os.PathLike, dataset_dir: str | os.PathLike, image_size: int,
+                       encoding=None) -> None:
+    """Write ``RUN/dataset.json``: the dataset, resolution, camera framing and position encoding of a run.
+
+    Pass the training images' ``encoding`` (:class:`~skinfree.render.encoding.PositionEncoding`) when clips
+    may still be finishing: the dataset's own encoding follows its finished clips.
+    """
     from skinfree.render.image_dataset import RenderCache
 
-    cache = RenderCache(dataset_dir, image_size)
+    cache = RenderCache(dataset_dir, image_size, encoding=encoding)
     atomic_write_json(Path(run_dir) / RUN_DATA_FILE, {
         "dataset": str(Path(dataset_dir).resolve()),
         "image_size": int(image_size),

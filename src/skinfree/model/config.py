@@ -47,12 +47,17 @@ class RefineConfig:
         mlp_ratio: MLP hidden width over token width.
         body_attention: True: garment tokens cross-attend to body tokens (the paper); False: body
             features are added to garment features instead (the "w/o Body Attn." ablation).
+        cross_pos: add a fixed 2D sin-cos code of each token's grid cell to the cross-attention queries
+            and keys (not the values). Garment and body images share cameras, so the body token that
+            matters most sits at the same cell; the code makes that easy to find from the first step.
+            Not in the paper (off): its DINO features carry their position from pretraining.
     """
 
     num_blocks: int = 4
     num_heads: int = 6
     mlp_ratio: float = 4.0
     body_attention: bool = True
+    cross_pos: bool = False
 
 
 @dataclass

@@ -41,7 +41,7 @@ class TransferNet(nn.Module):
         if stride & (stride - 1):
             raise SkinfreeError(f"the decoder upsamples by powers of two; encoder stride {stride} is not one")
         self.refine = Refiner(dim, cfg.refine.num_blocks, cfg.refine.num_heads, cfg.refine.mlp_ratio,
-                              cfg.refine.body_attention)
+                              cfg.refine.body_attention, grid if cfg.refine.cross_pos else 0)
         self.decoder = Decoder(dim, grid, stride, cfg.decoder)
 
     def check_images(self, x: torch.Tensor, name: str) -> None:

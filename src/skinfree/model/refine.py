@@ -22,11 +22,22 @@ class Attention(nn.Module):
         self.kv = nn.Linear(dim, 2 * dim)
         self.proj = nn.Linear(dim, dim)
 
-    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None,
+                pos: torch.Tensor | None = None) -> torch.Tensor:
+        """``pos`` (M, D) is added to the queries' and keys' inputs (needs M == L)."""
         c = x if context is None else context
         n, m, d = x.shape
-        q = self.q(x).view(n, m, self.h, d // self.h).transpose(1, 2)
-        k, v = self.kv(c).view(n, c.shape[1], 2, self.h, d // self.h).permute(2, 0, 3, 1, 4)
+        if pos is None:
+            q = self.q(x)
+            k, v = self.kv(c).chunk(2, dim=-1)
+        else:
+            q = self.q(x + pos)
+            wk, wv = self.kv.weight.chunk(2, dim=0)
+            bk, bv = self.kv.bias.chunk(2, dim=0)
+            k, v = F.linear(c + pos, wk, bk), F.linear(c, wv, bv)
+        q = q.view(n, m, self.h, d // self.h).transpose(1, 2)
+        k = k.view(n, c.shape[1], self.h, d // self.h).transpose(1, 2)
+        v = v.view(n, c.shape[1], self.h, d // self.h).transpose(1, 2)
         y = F.scaled_dot_product_attention(q, k, v)
         return self.proj(y.transpose(1, 2).reshape(n, m, d))
 
@@ -50,10 +61,11 @@ class RefineBlock(nn.Module):
         hidden = int(dim * mlp_ratio)
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
 
-    def forward(self, g: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """Garment tokens (N, M, D), body tokens (N, L, D) -> refined garment tokens (N, M, D)."""
+    def forward(self, g: torch.Tensor, b: torch.Tensor, pos: torch.Tensor | None = None) -> torch.Tensor:
+        """Garment tokens (N, M, D), body tokens (N, L, D) -> refined garment tokens (N, M, D);
+        ``pos`` (M, D): optional position code of the cross-attention."""
         if self.body_attention:
-            g = g + self.cross(self.norm_g(g), self.norm_b(b))
+            g = g + self.cross(self.norm_g(g), self.norm_b(b), pos)
         else:
             if b.shape != g.shape:
                 raise SkinfreeError("adding body features needs body and garment token grids of one size")
@@ -62,16 +74,35 @@ class RefineBlock(nn.Module):
         return g + self.mlp(self.norm2(g))
 
 
-class Refiner(nn.Module):
-    """K refinement blocks; body tokens condition every block and are not themselves updated."""
+def sincos_2d(grid: int, dim: int) -> torch.Tensor:
+    """(grid*grid, dim) fixed sin-cos code of a square token grid, row-major (dim divisible by 4)."""
+    if dim % 4:
+        raise SkinfreeError(f"a 2D sin-cos code needs a token width divisible by 4, got {dim}")
+    freq = 1.0 / (10000 ** (torch.arange(dim // 4, dtype=torch.float32) / (dim // 4)))
+    ys, xs = torch.meshgrid(torch.arange(grid, dtype=torch.float32), torch.arange(grid, dtype=torch.float32),
+                            indexing="ij")
+    parts = [f(c.reshape(-1, 1) * freq) for c in (ys, xs) for f in (torch.sin, torch.cos)]
+    return torch.cat(parts, dim=1)
 
-    def __init__(self, dim: int, num_blocks: int, num_heads: int, mlp_ratio: float, body_attention: bool) -> None:
+
+class Refiner(nn.Module):
+    """K refinement blocks; body tokens condition every block and are not themselves updated.
+
+    ``grid`` > 0 turns on the cross-attention position code (:func:`sincos_2d`) for a grid x grid of tokens.
+    """
+
+    def __init__(self, dim: int, num_blocks: int, num_heads: int, mlp_ratio: float, body_attention: bool,
+                 grid: int = 0) -> None:
         super().__init__()
         self.blocks = nn.ModuleList(RefineBlock(dim, num_heads, mlp_ratio, body_attention)
                                     for _ in range(num_blocks))
         self.norm = nn.LayerNorm(dim, eps=1e-6)
+        self.register_buffer("pos", sincos_2d(grid, dim) if grid > 0 else None, persistent=False)
 
     def forward(self, g: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        if self.pos is not None and (g.shape[1] != self.pos.shape[0] or b.shape[1] != self.pos.shape[0]):
+            raise SkinfreeError(f"the cross-attention position code is for {self.pos.shape[0]} tokens, got "
+                                f"{g.shape[1]} garment and {b.shape[1]} body tokens")
         for blk in self.blocks:
-            g = blk(g, b)
+            g = blk(g, b, self.pos)
         return self.norm(g)

@@ -47,8 +47,12 @@ def render_comparison_frames(
     size: tuple[int, int] = (320, 480),
     vmax_mm: float | None = None,
     cmap: str = DEFAULT_CMAP,
+    frame_offset: int = 0,
+    clip_frames: int | None = None,
 ) -> Iterator[np.ndarray]:
     """Yield one (H, W, 3) uint8 picture per frame of ``seq``.
+
+    ``frame_offset`` / ``clip_frames`` label the pictures of a sequence cut out of a longer clip.
 
     With ground truth: panels ground truth | prediction | error (per-vertex distance, mm, on a colour scale
     fixed across the clip, 0..``vmax_mm``; default: the clip's largest error rounded up), one row per view,
@@ -104,7 +108,8 @@ def render_comparison_frames(
                 img[y0 : y0 + ph, 2 * pw : 3 * pw] = panel(pred, error_colors(err[k], vmax, cmap), _ERR_BODY, 0.55)
             else:
                 img[y0 : y0 + ph, 0:pw] = panel(pred, GARMENT_COLOR, BODY_COLOR, 0.3)
-        text = (f"{seq.name}   " if gt else "") + f"frame {k + 1}/{t_total}   t = {k / seq.fps:.2f} s"
+        text = (f"{seq.name}   " if gt else "") + f"frame {k + 1 + frame_offset}/{clip_frames or t_total}   " \
+               f"t = {(k + frame_offset) / seq.fps:.2f} s"
         if gt:
             text += f"   error mean {err[k].mean():.1f} mm, max {err[k].max():.1f} mm"
         pil = Image.fromarray(img)
