@@ -71,3 +71,11 @@ def test_save_and_read_round_trip(tmp_path):
         save_config(cfg, tmp_path / name)
         assert read_config(TrainConfig, tmp_path / name) == cfg
     assert config_to_dict(cfg)["model"]["refine"]["num_blocks"] == 4
+
+
+def test_identity_leaves_out_added_keys_at_their_old_value():
+    from skinfree.train.config import identity_dict, make_train_config
+
+    plain = identity_dict(make_train_config("cpu"))
+    assert "cross_pos" not in plain["model"]["refine"]
+    assert identity_dict(make_train_config("cpu", ["model.refine.cross_pos=true"]))["model"]["refine"]["cross_pos"]

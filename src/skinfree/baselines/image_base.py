@@ -148,6 +148,7 @@ class ImageBaseline(TorchBaseline):
             out_dir: str | Path = "baseline_it", progress: bool = True) -> None:
         """Train f_p and f_n of this variant on the train split of ``template``; save to ``out_dir``."""
         from skinfree.train.checkpoint import has_checkpoint
+        from skinfree.train.config import identity_dict
         from skinfree.train.data import evenly_spaced
         from skinfree.train.trainer import train
 
@@ -156,7 +157,7 @@ class ImageBaseline(TorchBaseline):
         out_dir = Path(out_dir)
         clips = prepare_clips(dataset, template, "train")
         val_ids = dataset.clip_ids(split=tcfg.data.val_split, template=template) if tcfg.data.val_split else []
-        digest = config_digest({"name": self.name, "config": config_to_dict(cfg), "train": config_to_dict(tcfg),
+        digest = config_digest({"name": self.name, "config": config_to_dict(cfg), "train": identity_dict(tcfg),
                                 "template": template, "clips": [c.clip_id for c in clips], "val": val_ids,
                                 "plan": dataset.manifest.get("plan_digest"), "root": str(dataset.root.resolve())})
         if is_trained(out_dir, self.name, digest):

@@ -137,6 +137,24 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
     return load_config(TrainConfig, path, overrides)
 
 
+# Keys added after runs were first recorded, with the value every earlier run implicitly had: identities
+# leave them out at that value, so adding a setting does not make finished models look stale.
+ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False}
+
+
+def identity_dict(cfg: TrainConfig) -> dict:
+    """``config_to_dict(cfg)`` without the :data:`ADDED_KEYS` that hold their original value (for digests)."""
+    d = config_to_dict(cfg)
+    for key, value in ADDED_KEYS.items():
+        *path, last = key.split(".")
+        node = d
+        for p in path:
+            node = node.get(p, {})
+        if node.get(last, value) == value:
+            node.pop(last, None)
+    return d
+
+
 def config_differences(a: TrainConfig, b: TrainConfig, ignore: tuple[str, ...] = RESUMABLE_KEYS) -> list[str]:
     """Dotted keys whose values differ between two configs (keys in ``ignore`` skipped)."""
     out: list[str] = []
