@@ -156,3 +156,20 @@ def test_network_ablation_configs_build():
         with torch.no_grad():
             y = net(x, torch.rand(2, 3, s, s))
         assert y.shape == x.shape and torch.isfinite(y).all()
+
+
+def test_interrupted_retrain_leaves_no_stale_marker(tiny_dataset, tmp_path, monkeypatch):
+    import skinfree.train.trainer as trainer
+
+    out = tmp_path / "it"
+    out.mkdir()
+    (out / "baseline.json").write_text('{"format": "skinfree-baseline", "name": "it_lbs", "meta": {"digest": "old"}}')
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "train", interrupted)
+    cfg = {"train_overrides": _TINY_TRAIN}
+    with pytest.raises(KeyboardInterrupt):
+        get_baseline("it_lbs")().fit(tiny_dataset, "tshirt", cfg, out, progress=False)
+    assert not (out / "baseline.json").exists()

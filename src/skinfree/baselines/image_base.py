@@ -163,6 +163,9 @@ class ImageBaseline(TorchBaseline):
         if is_trained(out_dir, self.name, digest):
             self.__dict__.update(type(self).load(out_dir).__dict__)
             return
+        # The completion marker goes first: a retrain interrupted later must not leave an old baseline.json
+        # vouching for networks that are half-overwritten.
+        (out_dir / "baseline.json").unlink(missing_ok=True)
         self.config = cfg
         self.body, self.template = dataset_body(dataset), dataset.template(template)
         self._open_cache(dataset, tcfg.model.image_size, 30.0, 0.05, None)
