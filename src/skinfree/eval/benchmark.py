@@ -163,8 +163,7 @@ def _predict_unit(method: dict, data: str, report: str, clip_ids: list[str]) -> 
     from skinfree.eval.runner import Method, cache_predictions
 
     t0 = time.perf_counter()
-    m = Method(**{**method, "path": Path(method["path"]), "parts": {k: Path(v) for k, v in method["parts"].items()}})
-    cache_predictions(m, data, report, clip_ids)
+    cache_predictions(Method.from_json(method), data, report, clip_ids)
     return time.perf_counter() - t0
 
 
@@ -205,7 +204,8 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     from tqdm import tqdm
 
     from skinfree.data.dataset import GarmentDataset
-    from skinfree.eval.runner import FUSION_ABLATION, Method, _safe, evaluate, prediction_path, summarize
+    from skinfree.eval.runner import (Method, _safe, evaluate, fusion_ablation_methods, prediction_path,
+                                      summarize)
 
     cfg = cfg or BenchmarkConfig()
     cfg.validate()
@@ -301,10 +301,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     ours = eval_methods[0]
     all_methods = list(eval_methods)
     if cfg.fusion_ablation:
-        from dataclasses import replace
-
-        all_methods += [replace(ours, label=f"{ours.label} [{f}]", role="fusion:" + f, fusion=f)
-                        for f in FUSION_ABLATION[:-1]]
+        all_methods += fusion_ablation_methods(ours)
     units = []
     for m in all_methods:
         for g in garments:

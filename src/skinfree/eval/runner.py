@@ -53,10 +53,19 @@ class Method:
             raise SkinfreeError(f"method {self.label!r} has no model for garment {template!r}")
         return self.parts.get(template, self.path)
 
+    @classmethod
+    def from_json(cls, d: dict) -> "Method":
+        return cls(**{**d, "path": Path(d["path"]), "parts": {t: Path(p) for t, p in d["parts"].items()}})
+
     def to_json(self) -> dict:
         return {"label": self.label, "kind": self.kind, "path": str(self.path), "role": self.role,
                 "fusion": self.fusion, "templates": self.templates,
                 "parts": {t: str(p) for t, p in self.parts.items()}}
+
+
+def fusion_ablation_methods(m: Method) -> list[Method]:
+    """``m`` with each reduced fusion preset (Table 4, right), labelled ``LABEL [preset]``."""
+    return [replace(m, label=f"{m.label} [{f}]", role="fusion:" + f, fusion=f) for f in FUSION_ABLATION[:-1]]
 
 
 def parse_method(spec: str) -> Method:
@@ -187,8 +196,7 @@ def evaluate(
         raise SkinfreeError("give at least one method (--runs)")
     if fusion_ablation:
         for m in [m for m in methods if m.kind == "ours"][:1]:
-            methods += [replace(m, label=f"{m.label} [{f}]", role="fusion:" + f, fusion=f)
-                        for f in FUSION_ABLATION[:-1]]
+            methods += fusion_ablation_methods(m)
     clips = [c for c in ds.clip_ids("test") if templates is None or ds.planned_clips[c]["template"] in templates]
     if not clips:
         raise SkinfreeError(f"dataset {ds.root} has no finished test clip to evaluate on")
