@@ -90,3 +90,22 @@ def test_training_data_restricted_to_garments(tiny_dataset_dir):
     assert len(train) == 16 and len(val) == 16
     with pytest.raises(SkinfreeError, match="data.templates names"):
         build_frame_datasets(tiny_dataset_dir, 32, "test", ["dress"])
+
+
+def test_prediction_fingerprint_follows_model_and_fusion_settings(tmp_path, monkeypatch):
+    """Cached predictions are redone when the model or the fusion settings behind them change."""
+    from skinfree.eval.benchmark import fingerprint
+    from skinfree.fusion.fuse import PRESETS
+
+    folder = tmp_path / "lbs"
+    folder.mkdir()
+    assert fingerprint(folder) is None  # unfinished
+    (folder / "baseline.json").write_text('{"digest": "a"}')
+    full = fingerprint(folder)
+    assert full == fingerprint(folder, "full") and full != fingerprint(folder, "init")
+    monkeypatch.setitem(PRESETS, "full", {**PRESETS["full"], "lsq_mu": 0.5})
+    assert fingerprint(folder) != full  # a changed fusion default
+    monkeypatch.undo()
+    assert fingerprint(folder) == full
+    (folder / "baseline.json").write_text('{"digest": "b"}')
+    assert fingerprint(folder) != full  # a retrained model

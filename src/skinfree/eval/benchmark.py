@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import logging
 import os
 import time
@@ -167,8 +168,13 @@ def _predict_unit(method: dict, data: str, report: str, clip_ids: list[str]) -> 
     return time.perf_counter() - t0
 
 
-def fingerprint(folder: Path) -> str | None:
-    """Identity of a trained model's weights (None while it is unfinished): changes when it is retrained."""
+def fingerprint(folder: Path, fusion: str = "full") -> str | None:
+    """Identity of a cached prediction's source (None while the model is unfinished): the trained model's
+    weights and the settings of the fusion preset ``fusion``, so a retrained model or a changed fusion
+    default (say, after an upgrade) has its predictions redone."""
+    from skinfree.config import config_to_dict
+    from skinfree.fusion.fuse import FusionConfig
+
     files = [folder / "baseline.json"] if (folder / "baseline.json").exists() else \
         [folder / "pos" / "state.json", folder / "nrm" / "state.json"]
     if not all(f.exists() for f in files):
@@ -176,6 +182,7 @@ def fingerprint(folder: Path) -> str | None:
     h = hashlib.sha1()
     for f in files:
         h.update(f.read_bytes())
+    h.update(json.dumps(config_to_dict(FusionConfig.preset(fusion)), sort_keys=True).encode())
     return h.hexdigest()[:16]
 
 
@@ -306,7 +313,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     for m in all_methods:
         for g in garments:
             key = f"{m.label}|{g}"
-            new_fp[key] = fingerprint(m.parts[g])
+            new_fp[key] = fingerprint(m.parts[g], m.fusion)
             if new_fp[key] is None:
                 raise SkinfreeError(f"{m.parts[g]} is not a finished model")
             if old_fp.get(key) != new_fp[key]:

@@ -67,7 +67,9 @@ class FusionConfig:
         readout: how visible vertices read the position images: ``"lsq"`` (least-squares inverse of the
             renderer over all covered pixels) or ``"pixel"`` (one pixel each, as in the paper); see
             :mod:`skinfree.fusion.init`.
-        lsq_mu: damping of the least-squares readout towards the single-pixel reading.
+        lsq_mu: damping of the least-squares readout towards the single-pixel reading. Small values invert
+            exact images best; on images from an imperfect network, weakly supported silhouette vertices
+            then amplify its errors (on three held-out clips, 0.1 lowered Hausdorff by up to 10 mm).
         sdf_sign: sign method of the body SDF (see :mod:`skinfree.fusion.sdf`).
     """
 
