@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import logging
 import os
 import time
@@ -172,6 +171,7 @@ def fingerprint(folder: Path, fusion: str = "full") -> str | None:
     """Identity of a cached prediction's source (None while the model is unfinished): the trained model's
     weights and the settings of the fusion preset ``fusion``, so a retrained model or a changed fusion
     default (say, after an upgrade) has its predictions redone."""
+    from skinfree.baselines.base import config_digest
     from skinfree.config import config_to_dict
     from skinfree.fusion.fuse import FusionConfig
 
@@ -182,7 +182,7 @@ def fingerprint(folder: Path, fusion: str = "full") -> str | None:
     h = hashlib.sha1()
     for f in files:
         h.update(f.read_bytes())
-    h.update(json.dumps(config_to_dict(FusionConfig.preset(fusion)), sort_keys=True).encode())
+    h.update(config_digest(config_to_dict(FusionConfig.preset(fusion))).encode())
     return h.hexdigest()[:16]
 
 
