@@ -47,17 +47,23 @@ def _read_back(m, pos_img):
 
 def test_it_lbs_targets_are_the_unposed_simulation(tiny_dataset):
     m = _ready(ITLBSBaseline, tiny_dataset)
-    cid = tiny_dataset.clip_ids()[0]
+    tv = torch.from_numpy(m.template.vertices)
+
+    def plain_skinning(cid, k):
+        c = m._clips[cid]
+        return m.skin.pose(tv, m.skin.transforms(c.body.bone_transforms[k:k + 1], c.body_shape))
+
+    # the frame where plain skinning of the template is farthest from the simulation
+    cid, k = max(((cid, k) for cid in tiny_dataset.clip_ids() for k in range(m._clips[cid].garment.shape[0])),
+                 key=lambda ck: _rmse(plain_skinning(*ck), torch.from_numpy(m._clips[ck[0]].garment[ck[1]:ck[1] + 1])))
     c = m._clips[cid]
-    k = 7
     item = m._item(cid, k)
     canon_bf = _read_back(m, item["target_pos"][None])
     root0 = m.skin.canon.rest(c.body_shape).root_transform
     canon = from_body_frame(canon_bf, root0)
     posed = m.skin.pose(canon, m.skin.transforms(c.body.bone_transforms[k:k + 1], c.body_shape))
     gt = torch.from_numpy(c.garment[k:k + 1])
-    plain = m.skin.pose(torch.from_numpy(m.template.vertices), m.skin.transforms(c.body.bone_transforms[k:k + 1],
-                                                                                   c.body_shape))
+    plain = plain_skinning(cid, k)
     err, ref = _rmse(posed, gt), _rmse(plain, gt)
     assert err < 0.004 and err < 0.3 * ref, (err, ref)  # the readout at 64 px costs a few millimetres
     # the template and body images are our method's

@@ -74,8 +74,8 @@ def test_simulation_failure_is_detected_and_never_written(tiny_dataset, tmp_path
 MICRO = (
     "from skinfree.data.generate import generate\n"
     "from skinfree.data.presets import GarmentSpec, Preset\n"
-    "p = Preset('micro', [GarmentSpec('pants', 'pants')], {'s0': [0.5]*6}, ['walk_00', 'squat_00', 'twist_00'],"
-    " ['walk_03'], num_frames=5, settle_frames=2, substeps=4)\n"
+    "p = Preset('micro', [GarmentSpec('pants', 'pants', {'edge': 0.04})], {'s0': [0.5]*6},"
+    " ['walk_00', 'squat_00', 'twist_00'], ['walk_03'], num_frames=5, settle_frames=2, substeps=4, drape_s=0.1)\n"
     "import sys; generate(p, sys.argv[1], progress=False)\n"
 )
 

@@ -104,3 +104,26 @@ def test_bad_input_is_a_clear_error():
         sted(a, a)
     with pytest.raises(SkinfreeError):
         hausdorff(np.zeros((2, 5)), a)
+
+
+def test_report_breaks_figures_down_by_procedural_and_mocap_clips(tmp_path):
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from skinfree.eval.runner import Method, clip_source, write_report
+
+    planned = {"t__s0__walk_07": {"kind": "walk"}, "t__s0__131_01_walk@2-4": {"kind": "mocap"},
+               "t__s0__mine@0-2": {"kind": "file"}}
+    assert [clip_source(planned[c]) for c in planned] == ["procedural", "mocap", "mocap"]
+    row = lambda r: {"rmse_mm": r, "hausdorff_mm": 2 * r, "sted": 0.01, "inside_pct": 0.0}  # noqa: E731
+    results = {"clips": {
+        "t__s0__walk_07": {"garment_type": "tshirt", "ours": row(3.0)},
+        "t__s0__131_01_walk@2-4": {"garment_type": "tshirt", "ours": row(7.0)},
+        "t__s0__mine@0-2": {"garment_type": "tshirt", "ours": row(9.0)},
+    }}
+    ds = SimpleNamespace(root=Path("d"), planned_clips=planned)
+    md = write_report(results, ds, tmp_path, [Method("ours", "ours", tmp_path, "ours")], images=False).read_text()
+    proc = md.split("procedural test clips (1)")[1].split("##")[0]
+    mocap = md.split("motion-capture test clips (2)")[1].split("##")[0]
+    assert "3.00" in proc and "7.00" not in proc
+    assert "8.00" in mocap  # mean of 7 and 9

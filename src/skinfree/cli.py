@@ -15,7 +15,7 @@ def _cmd_data_generate(a: argparse.Namespace) -> int:
     from skinfree.data.info import format_summary, summarize
 
     s = generate(a.preset, a.out, garment=a.garment, jobs=a.jobs, shard=a.shard, retry_failed=a.retry_failed,
-                 progress=not a.quiet)
+                 progress=not a.quiet, train_motions=a.train_motion, test_motions=a.test_motion)
     print(f"simulated {len(s['done'])} clips in {s['seconds']:.0f} s, skipped {s['skipped']} finished, "
           f"{len(s['failed'])} failed")
     if not a.quiet:
@@ -61,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--preset", required=True, help="tiny | demo | benchmark | multi")
     g.add_argument("--out", required=True, type=Path, help="dataset folder (created; re-run to resume)")
     g.add_argument("--garment", help="a built-in garment (tshirt, pants, skirt, dress) or a mesh file to import")
+    g.add_argument("--train-motion", action="append", metavar="MOTION",
+                   help="training motion instead of the preset's (repeatable): walk_03, a built-in mocap window "
+                   "like 01_01_jumps@2-4, or a .bvh / AMASS .npz / motion .npz file (FILE@START-END for a window)")
+    g.add_argument("--test-motion", action="append", metavar="MOTION",
+                   help="held-out motion instead of the preset's (repeatable; same forms as --train-motion)")
     g.add_argument("--jobs", type=int, default=1, help="clips simulated in parallel processes")
     g.add_argument("--shard", help="i/n: simulate only this machine's share of the clips (0 <= i < n)")
     g.add_argument("--retry-failed", action="store_true", help="simulate clips that failed before again")
@@ -81,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     from skinfree import cli_ext
 
     cli_ext.register(sub)
+    from skinfree import cli_motion; cli_motion.register(sub)  # noqa: E702
     return ap
 
 

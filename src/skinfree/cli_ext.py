@@ -36,22 +36,29 @@ def _cmd_train(a: argparse.Namespace) -> int:
 
 
 def resolve_motion(spec: str, dataset, body, num_frames: int, fps: float):
-    """A motion from a clip id of the dataset, a motion file (.npz) or a generator name like ``walk_03``.
+    """A motion from a clip id of the dataset, a motion clip ``.npz`` (all its frames), motion capture (a
+    ``.bvh``, an AMASS ``.npz`` or a built-in clip like ``131_01_walk``, optionally ``@START-END`` seconds;
+    retargeted at ``fps``, ``num_frames`` long without a window) or a generator name like ``walk_03``.
 
     Returns (MotionClip, ground-truth garment (T, N, 3) or None, body shape or None, template or None).
     """
-    from skinfree.motion import MotionClip, generate_motion, parse_motion_spec
+    from skinfree.data.generate import clip_motion, motion_record
+    from skinfree.motion import MotionClip
+    from skinfree.motion.importer import import_motion, is_mocap_source
 
     if dataset is not None and spec in dataset.planned_clips:
         c = dataset.load_clip(spec)
         return c.motion, c.garment_vertices, c.body_shape, c.template
-    p = Path(spec)
-    if p.suffix == ".npz" or p.exists():
-        m = MotionClip.load(p)
+    rec = motion_record(spec)
+    if rec["kind"] == "file" and not is_mocap_source(rec["source"]):
+        m = MotionClip.load(rec["source"])
         m.check_bones(body.bone_names)
         return m, None, None, None
-    kind, seed = parse_motion_spec(spec)
-    return generate_motion(kind, body.bone_names, num_frames=num_frames, fps=fps, seed=seed, name=spec), None, None, None
+    if rec["kind"] in ("mocap", "file") and rec["start"] is not None:
+        m, _ = import_motion(rec["source"], body, fps=fps, start=rec["start"], end=rec["end"], name=rec["motion"])
+        return m, None, None, None
+    info = {**rec, "num_frames": num_frames, "fps": fps, "ramp_s": 0.5}
+    return clip_motion(info, body), None, None, None
 
 
 def _cmd_predict(a: argparse.Namespace) -> int:

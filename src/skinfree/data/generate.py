@@ -65,6 +65,46 @@ def _file_digest(path: str) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16]
 
 
+def motion_record(spec: str) -> dict:
+    """What a preset's motion entry asks for.
+
+    ``spec`` is a procedural name (``walk_03``, ``dance_07_a135`` for 1.35x the amplitude), a window of a
+    built-in mocap clip (``131_01_walk@1.0-3.5``, seconds), or a motion file (``.bvh``, AMASS ``.npz``, an
+    imported clip ``.npz``), optionally windowed the same way (``path/to/clip.bvh@2-5``).
+
+    Returns {"motion": clip-name part, "kind", "seed", "amplitude", "source", "start", "end"}.
+    """
+    from skinfree.motion import builtin_mocap_names
+    from skinfree.motion.generators import parse_motion_name
+
+    base, at, window = spec.partition("@")
+    start = end = None
+    if at:
+        try:
+            a, b = (float(x) for x in window.split("-"))
+        except ValueError:
+            raise SkinfreeError(f"motion {spec!r}: a window is <start s>-<end s>, e.g. {base}@1.0-3.5") from None
+        if not 0 <= a < b:
+            raise SkinfreeError(f"motion {spec!r}: the window needs 0 <= start < end")
+        start, end = a, b
+    if base in builtin_mocap_names():
+        name = base if not at else f"{base}@{start:g}-{end:g}"
+        return {"motion": name, "kind": "mocap", "seed": 0, "amplitude": 1.0, "source": base, "start": start,
+                "end": end}
+    p = Path(base)
+    if p.suffix.lower() in (".bvh", ".npz") or p.exists():
+        if not p.exists():
+            raise SkinfreeError(f"motion file {p} does not exist")
+        name = p.stem if not at else f"{p.stem}@{start:g}-{end:g}"
+        return {"motion": name, "kind": "file", "seed": 0, "amplitude": 1.0, "source": str(p.resolve()),
+                "start": start, "end": end}
+    if at:
+        raise SkinfreeError(f"motion {spec!r}: only mocap clips and motion files take a window")
+    kind, seed, amp = parse_motion_name(spec)
+    return {"motion": spec, "kind": kind, "seed": seed, "amplitude": amp, "source": None, "start": None,
+            "end": None}
+
+
 @dataclass
 class Plan:
     """Everything that defines a dataset's content (its hash tells datasets apart)."""
@@ -78,16 +118,15 @@ class Plan:
             for sid in p.body_shapes:
                 for split, motions in (("train", p.train_motions), ("test", p.test_motions)):
                     for m in motions:
-                        kind, seed = m.rsplit("_", 1)
-                        out[clip_id(g.name, sid, m)] = {
+                        rec = motion_record(m)
+                        out[clip_id(g.name, sid, rec["motion"])] = {
                             "template": g.name,
                             "shape_id": sid,
-                            "motion": m,
-                            "kind": kind,
-                            "seed": int(seed),
+                            **rec,
                             "split": split,
                             "num_frames": p.num_frames,
                             "fps": p.fps,
+                            "ramp_s": p.ramp_s,
                         }
         return out
 
@@ -96,7 +135,49 @@ class Plan:
         for g in d["garments"]:
             if g["path"]:
                 g["path"] = _file_digest(g["path"])  # content, not location, defines the dataset
+        for key in ("train_motions", "test_motions"):
+            d[key] = [_motion_digest(m) for m in d[key]]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _motion_digest(spec: str) -> str:
+    rec = motion_record(spec)
+    if rec["kind"] != "file":
+        return spec
+    return f"{_file_digest(rec['source'])}@{rec['start']}-{rec['end']}"
+
+
+def clip_motion(info: dict, body):
+    """The anny :class:`~skinfree.motion.MotionClip` of a planned clip, exactly ``num_frames`` long."""
+    from skinfree.motion import MotionClip, builtin_mocap_path, generate_motion, import_motion
+
+    n, fps, ramp = info["num_frames"], info["fps"], info.get("ramp_s", 0.5)
+    kind = info["kind"]
+    if kind in ("mocap", "file"):
+        src = builtin_mocap_path(info["source"]) if kind == "mocap" else Path(info["source"])
+        if src.suffix.lower() == ".npz" and not _is_mocap_npz(src):
+            clip = MotionClip.load(src)
+            clip.check_bones(body.bone_names)
+        else:
+            start = info.get("start") or 0.0
+            end = info.get("end")
+            if end is None:
+                end = start + (n - 1) / fps - ramp
+            clip, _ = import_motion(src, body, fps=fps, start=start, end=end, ramp_s=ramp, name=info["motion"])
+        if clip.num_frames < n:
+            raise SkinfreeError(
+                f"motion {info['motion']!r} gives {clip.num_frames} frames at {fps:g} fps, the dataset needs {n} "
+                "(use a longer window)"
+            )
+        return MotionClip(info["motion"], clip.poses[:n], clip.root_translation[:n], fps, list(clip.bone_names))
+    return generate_motion(kind, body.bone_names, num_frames=n, fps=fps, seed=info["seed"], ramp_s=ramp,
+                           amplitude=info.get("amplitude", 1.0), name=info["motion"])
+
+
+def _is_mocap_npz(path: Path) -> bool:
+    from skinfree.motion.importer import is_mocap_source
+
+    return is_mocap_source(path)
 
 
 def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
@@ -105,10 +186,13 @@ def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
     from skinfree.garments.builtin import make_builtin
     from skinfree.garments.importer import import_garment
 
+    from skinfree.sim.cloth import SimConfig, drape
+
     body = get_body()
     shape0 = np.asarray(next(iter(plan.preset.body_shapes.values())), np.float32)
+    p = plan.preset
     info = {}
-    for spec in plan.preset.garments:
+    for spec in p.garments:
         path = template_path(out, spec.name)
         if path.exists():
             tpl = GarmentTemplate.load(path)
@@ -118,6 +202,12 @@ def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
             else:
                 tpl = make_builtin(spec.builtin, body, shape0, **spec.kwargs)
             tpl.name = spec.name
+            if p.drape_s > 0:
+                # the template is the garment as it hangs at rest, folds included
+                t0 = time.perf_counter()
+                tpl = drape(tpl, body.rest_vertices(shape0).numpy(), body.faces.numpy(), seconds=p.drape_s,
+                            fps=p.fps, config=SimConfig(substeps=p.substeps))
+                print(f"draped {spec.name} ({tpl.num_vertices} vertices) in {time.perf_counter() - t0:.0f} s")
             tpl.save(path)
         info[spec.name] = {
             "garment_type": tpl.garment_type,
@@ -126,6 +216,8 @@ def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
             "num_pins": int(len(tpl.pins)),
             "loose": bool(tpl.loose),
             "source": spec.path or f"builtin:{spec.builtin}",
+            "fabric": tpl.fabric,
+            "draped": tpl.rest_shape is not None,
         }
     return info
 
@@ -176,7 +268,6 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
     Returns a status dict: {"clip", "status": "done"|"failed", "frames", "seconds", "error"?}.
     """
     from skinfree.body import get_body
-    from skinfree.motion import generate_motion
     from skinfree.sim.cloth import SimConfig, simulate
 
     torch.set_num_threads(1)
@@ -184,10 +275,7 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
     info = ds.planned_clips[cid]
     body = get_body(ds.manifest["body"])
     shape = ds.body_shape(info["shape_id"])
-    motion = generate_motion(
-        info["kind"], body.bone_names, num_frames=info["num_frames"], fps=info["fps"], seed=info["seed"],
-        name=info["motion"],
-    )
+    motion = clip_motion(info, body)
     bo = body.forward(torch.from_numpy(motion.poses), torch.from_numpy(motion.root_translation), shape)
     tpl = ds.template(info["template"])
     if info["shape_id"] != next(iter(ds.manifest["body_shapes"])):
@@ -228,7 +316,9 @@ def refit_template(tpl: GarmentTemplate, body, shape: np.ndarray) -> GarmentTemp
     disp = (w[..., None] * (dst - src)[nn[1]]).sum(1)
     v = push_out(tpl.vertices + disp, body_trimesh(dst, body.faces.numpy()), 0.009)
     pin_body = cKDTree(dst).query(v[tpl.pins])[1] if len(tpl.pins) else tpl.pin_body_vertices
-    return GarmentTemplate(tpl.name, tpl.garment_type, v, tpl.faces, tpl.pins, pin_body, tpl.loose, shape)
+    sewn = None if tpl.rest_shape is None else tpl.rest_shape + (v - tpl.vertices)
+    return GarmentTemplate(tpl.name, tpl.garment_type, v, tpl.faces, tpl.pins, pin_body, tpl.loose, shape,
+                           rest_shape=sewn, fabric=tpl.fabric)
 
 
 def _worker(args):
@@ -248,12 +338,15 @@ def generate(
     shard: str | None = None,
     retry_failed: bool = False,
     progress: bool = True,
+    train_motions: list[str] | None = None,
+    test_motions: list[str] | None = None,
 ) -> dict:
     """Generate (or complete) a dataset at ``out``.
 
     Finished clips are skipped, so an interrupted run picks up where it stopped; every file is written
     atomically, so no clip is ever partial. ``jobs`` > 1 simulates clips in parallel processes; ``shard``
-    ``"i/n"`` takes only every n-th clip starting at i, so n machines can share the work.
+    ``"i/n"`` takes only every n-th clip starting at i, so n machines can share the work. ``train_motions`` /
+    ``test_motions`` replace the preset's motions (see :func:`motion_record` for the forms).
 
     Returns a summary {"done": [...], "failed": {clip: error}, "skipped": n, "seconds": s}.
     """
@@ -262,6 +355,12 @@ def generate(
     p = get_preset(preset) if isinstance(preset, str) else preset
     if garment is not None:
         p.garments = [garment_spec_from_arg(garment)]
+    if train_motions:
+        p.train_motions = list(train_motions)
+    if test_motions:
+        p.test_motions = list(test_motions)
+    for m in p.train_motions + p.test_motions:
+        motion_record(m)  # a bad motion name fails here, before any work
     if jobs < 1:
         raise SkinfreeError(f"--jobs must be at least 1, got {jobs}")
     si, sn = parse_shard(shard)
@@ -285,6 +384,14 @@ def generate(
         c for c in mine
         if not ds.clip_path(c).exists() and (retry_failed or not ds.failed_path(c).exists())
     ]
+    # garments take turns, so an interrupted run has clips of every garment (and realism figures for each)
+    rank: dict[str, int] = {}
+    order = {}
+    for c in todo:
+        t = ds.planned_clips[c]["template"]
+        order[c] = (rank.get(t, 0), t)
+        rank[t] = rank.get(t, 0) + 1
+    todo.sort(key=order.__getitem__)
     skipped = len(mine) - len(todo)
     summary = {"done": [], "failed": {}, "skipped": skipped, "seconds": 0.0}
     t0 = time.perf_counter()
@@ -313,4 +420,8 @@ def generate(
     finally:
         bar.close()
     summary["seconds"] = time.perf_counter() - t0
+    if ds.clip_ids():
+        from skinfree.data.realism import update_realism
+
+        update_realism(out, stale_only=True)  # garments without finished clips are skipped
     return summary

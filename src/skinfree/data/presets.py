@@ -1,7 +1,8 @@
 """Dataset presets: which garments, body shapes and motions to simulate, and the train/test split.
 
-Test clips are motions the training set never sees (other seeds: other speed, amplitude and phase), the way
-VTO holds out whole mocap sequences.
+Test clips are motions the training set never sees: real motion capture of a subject no training clip comes
+from, a whole procedural kind and amplitudes beyond the training range, the way VTO holds out whole mocap
+sequences. Motion entries are described in :func:`skinfree.data.generate.motion_record`.
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ class Preset:
     settle_frames: int = 20
     substeps: int = 10
     description: str = ""
+    ramp_s: float = 0.5  # motions fade in from the rest pose over this time
+    drape_s: float = 1.5  # templates settle under gravity this long before any clip (0: as built)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -48,40 +51,56 @@ def _motions(kinds, seeds) -> list[str]:
     return [f"{k}_{s:02d}" for s in seeds for k in kinds]
 
 
+def _window(clip: str, start: float, num_frames: int, fps: float = 30.0, ramp_s: float = 0.5) -> str:
+    """A built-in mocap window that fills ``num_frames`` after the ramp-in from rest."""
+    end = start + (num_frames - 1) / fps - ramp_s
+    return f"{clip}@{start:g}-{end:.4g}"
+
+
 def _preset(name: str) -> Preset:
     if name == "tiny":
         return Preset(
             "tiny",
-            [GarmentSpec("tshirt", "tshirt")],
+            [GarmentSpec("tshirt", "tshirt", {"edge": 0.03})],
             {"s0": AVERAGE},
             ["walk_00"],
             ["armraise_01"],
             num_frames=16,
             settle_frames=8,
             substeps=8,
-            description="2 short t-shirt clips for tests (seconds)",
+            drape_s=0.5,
+            ramp_s=0.2,  # short clips: move within them
+            description="2 short clips of a coarse t-shirt for tests (seconds)",
         )
     if name == "demo":
         return Preset(
             "demo",
-            [GarmentSpec("tshirt", "tshirt")],
+            [GarmentSpec("tshirt", "tshirt", {"edge": 0.02})],
             {"s0": AVERAGE},
             _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0]),
-            ["walk_05", "dance_05"],
+            [_window("131_01_walk", 2.0, 40), "dance_05"],
             num_frames=40,
             settle_frames=15,
-            description="one t-shirt, 6 training and 2 held-out clips (minutes on 2 cores)",
+            drape_s=1.0,
+            description="one loose t-shirt, 6 training clips, a held-out CMU walk and dance (minutes on 2 cores)",
         )
     if name == "benchmark":
+        n = 75
         return Preset(
             "benchmark",
             [GarmentSpec(g, g) for g in ("tshirt", "pants", "skirt", "dress")],
             {"s0": AVERAGE},
-            # 7 kinds x 2 seeds + 2 = 16 training clips per garment
-            _motions(ALL_KINDS, [0, 1]) + ["walk_02", "dance_02"],
-            ["walk_07", "run_07", "armraise_07", "dance_07"],
-            num_frames=48,
-            description="all four garments, 16 training and 4 held-out clips each (hours on 2 cores)",
+            # 6 procedural kinds x 2 seeds + 2 windows of CMU 01_01 = 14 training clips per garment
+            _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0, 1])
+            + [_window("01_01_jumps", 2.0, n), _window("01_01_jumps", 8.0, n)],
+            # held out: CMU subject 131 (no training clip comes from it), a whole kind (jump) and amplitudes
+            # 1.35x the seeded ones (training amplitudes span 0.78-1.16x)
+            [_window("131_01_walk", 2.0, n), _window("131_03_hop", 2.0, n), "jump_07", "dance_07_a135",
+             "armraise_07_a135"],
+            num_frames=n,
+            settle_frames=15,
+            description="four garments with ease (t-shirt, pants, skirt, dress), 14 training and 5 held-out clips "
+            "each, 2 of them real CMU motion capture (hours on 2 cores)",
         )
     if name == "multi":
         dresses = [

@@ -238,10 +238,17 @@ def _safe(label: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in label)
 
 
-def summarize(results: dict, methods: list[Method]) -> dict[str, dict[str, dict[str, float]]]:
-    """garment type -> method label -> metric -> mean over that garment's test clips."""
+def clip_source(info: dict) -> str:
+    """``"mocap"`` for a clip driven by recorded motion capture, else ``"procedural"``."""
+    return "mocap" if info.get("kind") in ("mocap", "file") else "procedural"
+
+
+def summarize(results: dict, methods: list[Method], clips: set[str] | None = None) -> dict[str, dict[str, dict[str, float]]]:
+    """garment type -> method label -> metric -> mean over that garment's test clips (only ``clips`` if given)."""
     out: dict = {}
     for cid, row in results["clips"].items():
+        if clips is not None and cid not in clips:
+            continue
         g = row["garment_type"]
         for m in methods:
             for k in METRICS:
@@ -321,6 +328,16 @@ def write_report(results: dict, ds, out: Path, methods: list[Method], images: bo
         rows = _table(summary, labels, metrics)
         md += [f"## {title}", "", _md_table(rows), ""]
         htm += [f"<h2>{html.escape(title)}</h2>", _html_table(rows)]
+    # procedural vs motion-capture test clips
+    groups: dict[str, set[str]] = {}
+    for cid in results["clips"]:
+        groups.setdefault(clip_source(ds.planned_clips.get(cid, {})), set()).add(cid)
+    if len(groups) > 1:
+        for g in ("procedural", "mocap"):
+            title = f"All methods — {'motion-capture' if g == 'mocap' else 'procedural'} test clips ({len(groups[g])})"
+            rows = _table(summarize(results, methods, groups[g]), [m.label for m in methods], METRICS)
+            md += [f"## {title}", "", _md_table(rows), ""]
+            htm += [f"<h2>{html.escape(title)}</h2>", _html_table(rows)]
     # per-clip breakdown
     rows = [["Clip", "Method", *[METRIC_TITLES[k] for k in METRICS]]]
     for cid, row in results["clips"].items():

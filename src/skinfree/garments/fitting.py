@@ -102,3 +102,22 @@ def ring_grid_faces(n_around: int, n_rings: int) -> np.ndarray:
             faces.append((a, c, b))
             faces.append((b, c, d))
     return np.array(faces, dtype=np.int64)
+
+
+def remesh(vertices: np.ndarray, faces: np.ndarray, edge: float, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Isotropic remeshing to ``edge`` (m) mean edge length with MeshLab (pymeshlab), boundaries kept.
+
+    Uniform triangles let the cloth solver converge at one rate everywhere (tiny edges near the collar of a
+    body-derived mesh otherwise stretch first) and give a resolution set by the garment, not the body mesh.
+    Returns (vertices (n, 3) float64, faces (f, 3) int64).
+    """
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=iterations, targetlen=pymeshlab.PureValue(float(edge)), featuredeg=60.0,
+        maxsurfdist=pymeshlab.PureValue(float(edge) * 0.25),
+    )
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64)

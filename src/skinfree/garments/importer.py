@@ -98,7 +98,8 @@ def import_garment(
     """Import a garment mesh and fit it to the rest-pose body.
 
     The mesh is taken to be authored around the body's rest pose (z-up, body facing -y); ``units='auto'``
-    reads centimetres when the mesh is over 5 units tall. It is centred horizontally on the body's trunk,
+    reads centimetres when the mesh is over 5 units tall. It is centred horizontally on the body's trunk (and,
+    when it lies off the body, slid along z to the height where it fits best),
     vertices inside or too close to the body are pushed out to ``clearance`` (m), and the highest boundary loop
     is pinned (waistband or collar).
 
@@ -119,7 +120,18 @@ def import_garment(
     centre = rest[trunk, :2].mean(0)
     v[:, :2] += centre - v[:, :2].mean(0)
     bm = body_trimesh(rest, body.faces.numpy())
-    dist = cKDTree(rest).query(v)[0]
+    tree = cKDTree(rest)
+    dist = tree.query(v)[0]
+    if dist.mean() > 0.05:
+        # authored at another height (e.g. around a body standing on a floor at z = 0): slide it along z to
+        # where it sits closest to the body
+        sub = v[:: max(1, len(v) // 2000)]
+        shifts = np.arange(-2.0, 2.0, 0.01)
+        cost = [tree.query(sub + [0.0, 0.0, dz])[0].mean() for dz in shifts]
+        dz = float(shifts[int(np.argmin(cost))])
+        if min(cost) < dist.mean():
+            v[:, 2] += dz
+            dist = tree.query(v)[0]
     if dist.mean() > max_mean_distance:
         raise SkinfreeError(
             f"garment mesh {path} is far from the body (mean distance {dist.mean() * 100:.0f} cm after centring; "

@@ -29,6 +29,9 @@ class GarmentTemplate:
         loose: whether the garment needs full-surface body contact (skirt, dress).
         body_shape: (S,) float32 body shape the template was fitted to.
         units: always ``"m"``.
+        rest_shape: (N, 3) float32 the sewn shape whose edge lengths and angles are the cloth's rest state,
+            when ``vertices`` is that shape draped under gravity; None when they are the same.
+        fabric: fabric name (see :mod:`skinfree.sim.fabric`); None picks the garment type's default.
     """
 
     name: str
@@ -40,6 +43,8 @@ class GarmentTemplate:
     loose: bool = False
     body_shape: np.ndarray | None = None
     units: str = "m"
+    rest_shape: np.ndarray | None = None
+    fabric: str | None = None
 
     def __post_init__(self) -> None:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32)
@@ -60,10 +65,19 @@ class GarmentTemplate:
             raise SkinfreeError(f"garment {self.name!r}: pins and pin_body_vertices differ in length")
         if self.body_shape is not None:
             self.body_shape = np.asarray(self.body_shape, dtype=np.float32)
+        if self.rest_shape is not None:
+            self.rest_shape = np.ascontiguousarray(self.rest_shape, dtype=np.float32)
+            if self.rest_shape.shape != self.vertices.shape or not np.isfinite(self.rest_shape).all():
+                raise SkinfreeError(f"garment {self.name!r}: rest_shape must be a finite {self.vertices.shape} array")
 
     @property
     def num_vertices(self) -> int:
         return int(self.vertices.shape[0])
+
+    @property
+    def sewn_vertices(self) -> np.ndarray:
+        """(N, 3) the cloth's rest state: :attr:`rest_shape`, or the vertices when it is not set."""
+        return self.vertices if self.rest_shape is None else self.rest_shape
 
     def edges(self) -> np.ndarray:
         """(E, 2) int64 unique undirected edges."""
@@ -78,6 +92,7 @@ class GarmentTemplate:
             "garment_type": self.garment_type,
             "loose": bool(self.loose),
             "units": self.units,
+            "fabric": self.fabric,
         }
         arrays = dict(
             meta=np.array(json.dumps(meta)),
@@ -88,6 +103,8 @@ class GarmentTemplate:
         )
         if self.body_shape is not None:
             arrays["body_shape"] = self.body_shape
+        if self.rest_shape is not None:
+            arrays["rest_shape"] = self.rest_shape
         atomic_save_npz(path, **arrays)
 
     @classmethod
@@ -106,6 +123,8 @@ class GarmentTemplate:
             loose=bool(meta.get("loose", False)),
             body_shape=z.get("body_shape"),
             units=meta.get("units", "m"),
+            rest_shape=z.get("rest_shape"),
+            fabric=meta.get("fabric"),
         )
 
     def to_trimesh(self, vertices: np.ndarray | None = None):

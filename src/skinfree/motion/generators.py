@@ -174,6 +174,7 @@ def generate_motion(
     seed: int = 0,
     variation: float = 1.0,
     ramp_s: float = 0.5,
+    amplitude: float = 1.0,
     name: str | None = None,
 ) -> MotionClip:
     """A procedural motion clip.
@@ -186,6 +187,7 @@ def generate_motion(
         seed: seeds speed, amplitude and phase variation (same seed, same clip).
         variation: 0 gives the canonical motion, 1 the default spread.
         ramp_s: seconds over which the motion fades in from the rest pose.
+        amplitude: extra amplitude factor on top of the seeded one (held-out clips beyond the training range).
         name: clip name; defaults to ``f"{kind}_{seed:02d}"``.
     """
     if kind not in GENERATORS:
@@ -194,6 +196,9 @@ def generate_motion(
         raise SkinfreeError(f"a motion needs at least one frame, got {num_frames}")
     rng = np.random.default_rng([seed, sum(map(ord, kind))])
     v = Variation.sample(rng, variation)
+    if not 0 < amplitude < 3:
+        raise SkinfreeError(f"motion amplitude factor must be in (0, 3), got {amplitude}")
+    v.amplitude *= amplitude
     t = np.arange(num_frames) / fps
     w = _ramp(t, ramp_s)
     p = _Pose(bone_names, num_frames)
@@ -203,10 +208,22 @@ def generate_motion(
 
 
 def parse_motion_spec(spec: str) -> tuple[str, int]:
-    """``"walk_03"`` -> ("walk", 3): clip names double as generator specs."""
+    """``"walk_03"`` -> ("walk", 3): clip names double as generator specs (see :func:`parse_motion_name`)."""
+    kind, seed, _ = parse_motion_name(spec)
+    return kind, seed
+
+
+def parse_motion_name(spec: str) -> tuple[str, int, float]:
+    """``"walk_03"`` -> ("walk", 3, 1.0); ``"dance_07_a135"`` -> ("dance", 7, 1.35): kind, seed and an extra
+    amplitude factor in percent."""
+    amp = 1.0
+    head, _, last = spec.rpartition("_")
+    if head and last.startswith("a") and last[1:].isdigit():
+        amp, spec = int(last[1:]) / 100.0, head
     kind, _, seed = spec.rpartition("_")
     if not kind or not seed.isdigit() or kind not in GENERATORS:
         raise SkinfreeError(
-            f"{spec!r} is not a motion name: expected <kind>_<seed> with kind in {', '.join(GENERATORS)}"
+            f"{spec!r} is not a motion name: expected <kind>_<seed>[_a<amplitude %>] with kind in "
+            f"{', '.join(GENERATORS)}, a built-in mocap clip <name>@<start s>-<end s>, or a motion file"
         )
-    return kind, int(seed)
+    return kind, int(seed), amp

@@ -20,21 +20,26 @@ from skinfree.sim.quality import BodySDF, frame_quality
 
 @dataclass
 class SimConfig:
-    """Cloth and contact settings (SI units). Defaults were stable on every garment we ship."""
+    """Cloth and contact settings (SI units). Defaults were stable on every garment we ship.
+
+    The material fields left at None come from the template's fabric (:mod:`skinfree.sim.fabric`);
+    a number overrides it for every garment.
+    """
 
     substeps: int = 10
     iterations: int = 5
     settle_frames: int = 20
-    density: float = 0.15
-    tri_ke: float = 2e3
-    tri_ka: float = 2e3
-    tri_kd: float = 1e-4
-    edge_ke: float = 2e-5
+    fabric: str | None = None  # None: the template's fabric, else its garment type's
+    density: float | None = None
+    tri_ke: float | None = None
+    tri_ka: float | None = None
+    tri_kd: float | None = None
+    edge_ke: float | None = None
     edge_kd: float = 1e-6
     particle_radius: float = 0.004
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
-    contact_mu: float = 0.3
+    contact_mu: float | None = None
     contact_gap: float = 0.01
     # None: on for loose garments (legs otherwise pass between skirt vertices), off for tight ones
     full_surface_contact: bool | None = None
@@ -54,6 +59,24 @@ class SimResult:
     vertices: np.ndarray
     quality: dict[str, np.ndarray]
     seconds: float
+
+
+def material(template: GarmentTemplate, cfg: SimConfig) -> dict[str, float]:
+    """newton material settings for ``template``: its fabric's values unless ``cfg`` overrides them."""
+    from skinfree.sim.fabric import GARMENT_FABRIC, get_fabric, mean_edge_length
+
+    fab = get_fabric(cfg.fabric or template.fabric or GARMENT_FABRIC.get(template.garment_type, "cotton_jersey"))
+    edge = mean_edge_length(template.sewn_vertices, template.faces)
+    pick = lambda v, d: float(d if v is None else v)  # noqa: E731
+    return {
+        "fabric": fab.name,
+        "density": pick(cfg.density, fab.density),
+        "tri_ke": pick(cfg.tri_ke, fab.mu),
+        "tri_ka": pick(cfg.tri_ka, fab.lam),
+        "tri_kd": pick(cfg.tri_kd, fab.damping),
+        "edge_ke": pick(cfg.edge_ke, fab.edge_ke(edge)),
+        "contact_mu": pick(cfg.contact_mu, fab.friction),
+    }
 
 
 def _device(cfg: SimConfig) -> str:
@@ -102,31 +125,33 @@ def simulate(
     body_faces = np.asarray(body_faces, np.int32)
     n_frames = body_vertices.shape[0]
     full_surface = template.loose if cfg.full_surface_contact is None else cfg.full_surface_contact
+    mat = material(template, cfg)
 
     builder = newton.ModelBuilder()
+    # rest lengths and angles come from the sewn shape; the cloth starts from the draped one
     builder.add_cloth_mesh(
         pos=wp.vec3(0.0, 0.0, 0.0),
         rot=wp.quat_identity(),
         scale=1.0,
         vel=wp.vec3(0.0, 0.0, 0.0),
-        vertices=[wp.vec3(*p) for p in template.vertices.tolist()],
+        vertices=[wp.vec3(*p) for p in template.sewn_vertices.tolist()],
         indices=template.faces.reshape(-1).tolist(),
-        density=cfg.density,
-        tri_ke=cfg.tri_ke,
-        tri_ka=cfg.tri_ka,
-        tri_kd=cfg.tri_kd,
-        edge_ke=cfg.edge_ke,
+        density=mat["density"],
+        tri_ke=mat["tri_ke"],
+        tri_ka=mat["tri_ka"],
+        tri_kd=mat["tri_kd"],
+        edge_ke=mat["edge_ke"],
         edge_kd=cfg.edge_kd,
         particle_radius=cfg.particle_radius,
     )
     body_mesh = newton.Mesh(body_vertices[0], body_faces.reshape(-1), compute_inertia=False, is_solid=False)
-    shape_cfg = newton.ModelBuilder.ShapeConfig(mu=cfg.contact_mu)
+    shape_cfg = newton.ModelBuilder.ShapeConfig(mu=mat["contact_mu"])
     builder.add_shape_mesh(body=-1, mesh=body_mesh, cfg=shape_cfg)
     builder.color(include_bending=True)
     model = builder.finalize(device=device)
     model.soft_contact_ke = cfg.contact_ke
     model.soft_contact_kd = cfg.contact_kd
-    model.soft_contact_mu = cfg.contact_mu
+    model.soft_contact_mu = mat["contact_mu"]
 
     pins = template.pins
     if len(pins):
@@ -140,6 +165,9 @@ def simulate(
     contacts = pipeline.contacts()
     solver = newton.solvers.SolverVBD(model, iterations=cfg.iterations)
     state0, state1 = model.state(), model.state()
+    if template.rest_shape is not None:
+        for st in (state0, state1):
+            st.particle_q.assign(template.vertices)
     control = model.control()
     wmesh = body_mesh.mesh
 
@@ -149,7 +177,8 @@ def simulate(
     pin_offset = template.vertices[pins] - rest_body[template.pin_body_vertices] if len(pins) else None
 
     edges = template.edges()
-    rest_len = np.linalg.norm(template.vertices[edges[:, 0]] - template.vertices[edges[:, 1]], axis=1)
+    sewn = template.sewn_vertices
+    rest_len = np.linalg.norm(sewn[edges[:, 0]] - sewn[edges[:, 1]], axis=1)
     sdf = BodySDF(body_vertices[:1], body_faces, sign_mode="winding")
 
     out = np.zeros((n_frames, template.num_vertices, 3), np.float32)
@@ -201,3 +230,31 @@ def simulate(
         if on_frame is not None:
             on_frame(fi)
     return SimResult(out, quality, time.perf_counter() - t0)
+
+
+def drape(
+    template: GarmentTemplate,
+    rest_body: np.ndarray,
+    body_faces: np.ndarray,
+    *,
+    seconds: float = 1.5,
+    fps: float = 30.0,
+    config: SimConfig | None = None,
+) -> GarmentTemplate:
+    """Let ``template`` settle under gravity on the motionless rest body; the result keeps ``template``'s
+    shape as its sewn rest state (:attr:`GarmentTemplate.rest_shape`) and the draped positions as vertices.
+
+    Args:
+        template: the garment as sewn (its vertices are the cloth's rest lengths).
+        rest_body: (V, 3) body at the template's rest pose, metres.
+        body_faces: (F, 3) body triangles.
+        seconds: simulated settling time.
+    """
+    from dataclasses import replace
+
+    cfg = replace(config or SimConfig(), settle_frames=0)
+    frames = max(2, int(round(seconds * fps)))
+    body = np.repeat(np.asarray(rest_body, np.float32)[None], frames, 0)
+    sewn = replace(template, rest_shape=None) if template.rest_shape is None else template
+    res = simulate(sewn, body, body_faces, fps, cfg, name=f"drape of {template.name}")
+    return replace(template, vertices=res.vertices[-1], rest_shape=template.sewn_vertices.copy())

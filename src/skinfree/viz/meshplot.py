@@ -24,13 +24,19 @@ def draw_meshes(
     ax,
     meshes: Sequence[tuple[np.ndarray, np.ndarray, tuple[float, float, float] | np.ndarray]],
     view: str = "front",
+    depth_bias: Sequence[float] | None = None,
 ) -> None:
-    """Draw meshes [(vertices (N,3), faces (F,3), rgb or per-face (F,3) colours)] into ``ax``."""
+    """Draw meshes [(vertices (N,3), faces (F,3), rgb or per-face (F,3) colours)] into ``ax``.
+
+    ``depth_bias`` (m, one per mesh) moves a mesh towards the viewer when sorting: cloth lying a few mm off the
+    skin otherwise loses the painter's sort to body triangles behind it (skin-coloured speckles).
+    """
     sx, sy, sz = VIEWS[view]
     light = sz * 0.8 + sy * 0.4 + sx * 0.2
     light /= np.linalg.norm(light)
     polys, cols, depth = [], [], []
-    for v, f, color in meshes:
+    bias = list(depth_bias) if depth_bias is not None else [0.0] * len(meshes)
+    for (v, f, color), b in zip(meshes, bias):
         v = np.asarray(v, np.float64)
         f = np.asarray(f)
         tri = v[f]
@@ -40,7 +46,7 @@ def draw_meshes(
         base = np.broadcast_to(np.asarray(color, np.float64), (len(f), 3))
         polys.append(np.stack([tri @ sx, tri @ sy], -1))
         cols.append(np.clip(base * shade[:, None], 0, 1))
-        depth.append((tri @ sz).mean(1))
+        depth.append((tri @ sz).mean(1) + b)
     polys = np.concatenate(polys)
     cols = np.concatenate(cols)
     order = np.argsort(np.concatenate(depth))
@@ -70,7 +76,7 @@ def save_preview(
     fig, axes = plt.subplots(len(views), len(frames), figsize=(2.6 * len(frames), 3.6 * len(views)), squeeze=False)
     for c, (title, bv, bf, gv, gf) in enumerate(frames):
         for r, view in enumerate(views):
-            draw_meshes(axes[r, c], [(bv, bf, BODY_COLOR), (gv, gf, GARMENT_COLOR)], view)
+            draw_meshes(axes[r, c], [(bv, bf, BODY_COLOR), (gv, gf, GARMENT_COLOR)], view, depth_bias=(0.0, 0.02))
             if r == 0:
                 axes[r, c].set_title(title, fontsize=8)
     fig.tight_layout()

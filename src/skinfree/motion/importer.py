@@ -1,0 +1,210 @@
+"""Import real motion capture (BVH, AMASS ``.npz``, or a built-in CMU clip) as an anny :class:`MotionClip`."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from skinfree.errors import SkinfreeError
+from skinfree.io import atomic_save_npz, load_npz
+from skinfree.motion.clip import MotionClip
+from skinfree.motion.retarget import (
+    JointMap,
+    RetargetReport,
+    SourceMotion,
+    choose_builtin_map,
+    load_joint_map,
+    retarget,
+)
+
+_MOCAP_PACKAGE = "skinfree.motion.mocap"
+
+
+class MotionImportWarning(UserWarning):
+    """Something the user should know about an import that still succeeded (e.g. joints that drive nothing)."""
+
+
+def builtin_mocap_names() -> list[str]:
+    """Names (file stems) of the motion-capture clips shipped with the package: 01_01_jumps, 131_01_walk, ..."""
+    d = resources.files(_MOCAP_PACKAGE).joinpath("cmu")
+    return sorted(p.name[:-4] for p in d.iterdir() if p.name.endswith(".bvh"))
+
+
+def builtin_mocap_path(name: str) -> Path:
+    """The file of the built-in clip ``name`` (see :func:`builtin_mocap_names`)."""
+    if name not in builtin_mocap_names():
+        raise SkinfreeError(f"unknown built-in mocap clip {name!r} (known: {', '.join(builtin_mocap_names())})")
+    return Path(str(resources.files(_MOCAP_PACKAGE).joinpath("cmu", f"{name}.bvh")))
+
+
+def is_mocap_source(spec: str | os.PathLike) -> bool:
+    """Whether ``spec`` names something :func:`import_motion` reads: a .bvh, an AMASS .npz or a built-in name."""
+    from skinfree.motion.amass import is_amass_npz
+
+    s = str(spec)
+    return s in builtin_mocap_names() or Path(s).suffix.lower() == ".bvh" or is_amass_npz(s)
+
+
+def load_source(spec: str | os.PathLike) -> SourceMotion:
+    """Read a BVH file, an AMASS ``.npz`` or a built-in clip name as a :class:`SourceMotion` (our axes)."""
+    from skinfree.motion.amass import is_amass_npz, read_amass
+    from skinfree.motion.bvh import bvh_to_source, read_bvh
+
+    s = str(spec)
+    if s in builtin_mocap_names() and not Path(s).exists():
+        return bvh_to_source(read_bvh(builtin_mocap_path(s)))
+    p = Path(s)
+    if p.suffix.lower() == ".bvh":
+        return bvh_to_source(read_bvh(p))
+    if p.suffix.lower() == ".npz":
+        if not p.exists():
+            raise SkinfreeError(f"{p} does not exist")
+        if is_amass_npz(p):
+            return read_amass(p)
+        raise SkinfreeError(f"{p} is not an AMASS motion (it needs 'poses' (T, 156), 'trans' and 'mocap_framerate')")
+    if not p.exists():
+        raise SkinfreeError(
+            f"{s!r} is neither a motion file nor a built-in mocap clip (known: {', '.join(builtin_mocap_names())})"
+        )
+    raise SkinfreeError(f"{p}: unknown motion format (expected .bvh or an AMASS .npz)")
+
+
+def _body_for(bone_names_or_body):
+    from skinfree.body import get_body
+
+    if isinstance(bone_names_or_body, (list, tuple)):
+        body = get_body("anny")
+        if list(bone_names_or_body) != list(body.bone_names):
+            raise SkinfreeError("motion import retargets onto anny; the bone names given are not anny's")
+        return body
+    return bone_names_or_body
+
+
+def joint_map_for(src: SourceMotion, map_path: str | os.PathLike | None = None) -> JointMap:
+    """The user's map if given, else the built-in map for ``src`` (SMPL for AMASS, by joint names for BVH)."""
+    if map_path is not None:
+        return load_joint_map(map_path)
+    if src.format.startswith("amass"):
+        return load_joint_map("smpl")
+    return choose_builtin_map(src.joint_names, src.source or src.name)
+
+
+def import_motion(
+    path: str | os.PathLike,
+    bone_names_or_body,
+    *,
+    map_path: str | os.PathLike | None = None,
+    fps: float = 30.0,
+    start: float | None = None,
+    end: float | None = None,
+    ramp_s: float = 0.5,
+    name: str | None = None,
+) -> tuple[MotionClip, RetargetReport]:
+    """Import a motion-capture clip retargeted onto anny.
+
+    Args:
+        path: a ``.bvh`` file, an AMASS ``.npz`` or a built-in clip name (:func:`builtin_mocap_names`).
+        bone_names_or_body: the anny body, or its bone names (the shared anny body is then used).
+        map_path: a YAML joint map (source joint -> anny bone); default: a built-in map picked by joint names.
+        fps: output frame rate; the source is resampled (slerp / lerp).
+        start, end: window of the source clip in seconds (default: all of it).
+        ramp_s: seconds of smooth blend from anny's rest pose prepended before the window (frame 0 is exactly
+            the rest pose), so cloth can settle; 0 for none.
+        name: clip name (default: the file stem).
+
+    Returns:
+        (clip, report): poses (T, 104, 3) axis-angle radians (anny ``local-ref``), root translation (T, 3)
+        metres, ``T = round(ramp_s * fps) + floor((end - start) * fps) + 1`` (a sample within 1% of a frame
+        of ``end`` counts); and the measured retarget error.
+        Warnings (source joints that drive nothing, ...) are issued as :class:`MotionImportWarning` and kept
+        in ``report.warnings``.
+    """
+    body = _body_for(bone_names_or_body)
+    src = load_source(path)
+    jm = joint_map_for(src, map_path)
+    clip, report = retarget(src, body, jm, fps=fps, start=start, end=end, ramp_s=ramp_s, name=name)
+    for w in report.warnings:
+        warnings.warn(w, MotionImportWarning, stacklevel=2)
+    return clip, report
+
+
+def save_imported(clip: MotionClip, report: RetargetReport, path: str | os.PathLike) -> Path:
+    """Write ``clip`` as a :meth:`MotionClip.load`-able ``.npz`` with the report beside it, atomically."""
+    path = Path(path)
+    if path.suffix.lower() != ".npz":
+        raise SkinfreeError(f"a motion clip is written as .npz, got {path.name!r}")
+    atomic_save_npz(
+        path,
+        name=np.array(clip.name),
+        poses=clip.poses,
+        root_translation=clip.root_translation,
+        fps=np.array(clip.fps, dtype=np.float64),
+        bone_names=np.array(clip.bone_names),
+        **report.to_arrays(),
+    )
+    return path
+
+
+def load_report(path: str | os.PathLike) -> RetargetReport | None:
+    """The retarget report saved in an imported clip ``.npz``, or None for a clip without one."""
+    z = load_npz(path)
+    n = int(z["poses"].shape[0]) if "poses" in z else 0
+    return RetargetReport.from_arrays(z, n)
+
+
+def resolve_clip(spec: str | os.PathLike, body, **import_kw) -> tuple[MotionClip, RetargetReport | None]:
+    """A clip from a motion ``.npz`` (as saved; its report if any), or imported from mocap (``import_kw``)."""
+    if is_mocap_source(spec):
+        return import_motion(spec, body, **import_kw)
+    p = Path(spec)
+    if p.suffix.lower() == ".npz" or p.exists():
+        clip = MotionClip.load(p)
+        clip.check_bones(list(body.bone_names))
+        return clip, load_report(p)
+    raise SkinfreeError(
+        f"{str(spec)!r} is not a motion clip .npz, a .bvh, an AMASS .npz or a built-in mocap clip "
+        f"({', '.join(builtin_mocap_names())})"
+    )
+
+
+def motion_info(spec: str | os.PathLike) -> list[str]:
+    """Lines describing a motion: an imported or generated clip ``.npz``, a ``.bvh``, an AMASS ``.npz`` or a
+    built-in clip name. Imported clips end with their ``retarget error: ...`` line."""
+    if is_mocap_source(spec):
+        src = load_source(spec)
+        try:
+            jm = joint_map_for(src).name
+        except SkinfreeError:
+            jm = "none fits (pass --map)"
+        return [
+            f"file: {src.source or spec}",
+            f"format: {src.format}",
+            f"frames: {src.num_frames}",
+            f"fps: {src.fps:g}",
+            f"duration: {src.num_frames / src.fps:.2f} s",
+            f"joints: {len(src.joint_names)} (built-in map: {jm})",
+        ]
+    p = Path(spec)
+    clip = MotionClip.load(p)
+    z = load_npz(p)
+    report = RetargetReport.from_arrays(z, clip.num_frames)
+    lines = [
+        f"clip: {clip.name}",
+        f"frames: {clip.num_frames}" + (f" ({report.ramp_frames} ramp-in from rest)" if report else ""),
+        f"fps: {clip.fps:g}",
+        f"duration: {clip.num_frames / clip.fps:.2f} s",
+        f"bones: {len(clip.bone_names)}",
+    ]
+    if report is not None:
+        lines.append(f"source: {report.source} (map {report.map_name})")
+        if np.isfinite(report.raw_median_deg):
+            lines.append(f"bone directions taken literally (trunk, collars, feet keep anny's rest placement): "
+                         f"median {report.raw_median_deg:.1f} deg, p95 {report.raw_p95_deg:.1f} deg")
+        lines.append(report.format())
+    else:
+        lines.append("source: not an imported clip (no retarget report)")
+    return lines

@@ -1,0 +1,1 @@
+"""Package data: real motion-capture clips (``cmu/``) and built-in joint maps (``maps/``)."""
