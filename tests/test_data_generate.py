@@ -177,3 +177,29 @@ def test_shards_partition_the_clips(tmp_path):
     assert parse_shard("1/3") == (1, 3)
     with pytest.raises(SkinfreeError):
         parse_shard("a/b")
+
+
+@pytest.mark.slow
+def test_generate_accepts_mocap_windows_and_motion_files(tmp_path):
+    """A built-in mocap window and a .bvh file given as motions simulate like procedural ones."""
+    from skinfree.data.generate import generate, motion_record
+    from skinfree.motion import builtin_mocap_path
+
+    bvh = tmp_path / "hop.bvh"
+    bvh.write_bytes(builtin_mocap_path("131_03_hop").read_bytes())
+    p = Preset("m", [GarmentSpec("pants", "pants", {"edge": 0.05})], {"s0": [0.5] * 6}, ["131_01_walk@2-2.2"],
+               [f"{bvh}@1-1.2"], num_frames=9, settle_frames=2, substeps=4, drape_s=0.1, ramp_s=0.1)
+    s = generate(p, tmp_path / "ds", progress=False)
+    assert not s["failed"] and len(s["done"]) == 2
+    ds = GarmentDataset(tmp_path / "ds")
+    assert sorted(ds.planned_clips) == ["pants__s0__131_01_walk@2-2.2", "pants__s0__hop@1-1.2"]
+    assert ds.planned_clips["pants__s0__hop@1-1.2"]["kind"] == "file"
+    c = ds.load_clip("pants__s0__hop@1-1.2")
+    assert c.garment_vertices.shape[0] == 9 and np.abs(c.motion.poses[0]).max() == 0  # ramps in from rest
+    assert np.abs(c.motion.poses[-1]).max() > 0.05
+    # the file's content, not its path, is part of the dataset's identity
+    assert motion_record(f"{bvh}@1-1.2")["source"] == str(bvh.resolve())
+    with pytest.raises(SkinfreeError, match="window"):
+        motion_record("walk_03@1-2")
+    with pytest.raises(SkinfreeError):
+        motion_record("131_01_walk@3-1")

@@ -600,6 +600,14 @@ def retarget(
             f"the window {t0:g} to {t1:g} s of {what} ({t1 - t0:.2f} s) is shorter than the {ramp_s:g} s ramp"
         )
     g, x = forward_kinematics(src.parents, rot, tr)
+    # face -y at the window's first frame: the ramp from rest then blends a posture, not a turn of the whole
+    # body (a 90 degree spin within the ramp left the cloth behind, inside the body)
+    fwd = g[0, root_j] @ np.array([0.0, -1.0, 0.0])
+    if np.hypot(fwd[0], fwd[1]) > 1e-6:
+        yaw = np.arctan2(fwd[0], -fwd[1])
+        h = Rotation.from_rotvec([0.0, 0.0, -yaw]).as_matrix()
+        g = h @ g
+        x = x @ h.T
     nb = len(anny.names)
     D = np.empty((n_win, nb, 3, 3))
     for bi, p in enumerate(anny.parents):
