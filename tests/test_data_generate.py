@@ -203,3 +203,26 @@ def test_generate_accepts_mocap_windows_and_motion_files(tmp_path):
         motion_record("walk_03@1-2")
     with pytest.raises(SkinfreeError):
         motion_record("131_01_walk@3-1")
+
+
+@pytest.mark.slow
+def test_a_walking_body_carries_its_garment(body):
+    """A body gliding forward at 1.2 m/s keeps its shirt: the simulation frame travels with the root."""
+    from skinfree.garments.builtin import make_builtin
+
+    tpl = make_builtin("tshirt", body, edge=0.05)
+    rest = body.rest_vertices().numpy()
+    n = 12
+    shift = np.zeros((n, 3), np.float32)
+    shift[4:, 1] = -1.2 / 30.0 * np.arange(1, n - 3)  # starts abruptly at frame 4
+    bv = rest[None] + shift[:, None]
+    cfg = SimConfig(settle_frames=2, substeps=5)
+    res = simulate(tpl, bv, body.faces.numpy(), 30.0, cfg, root_translation=shift)
+    moved = (res.vertices[-1] - res.vertices[3]).mean(0)
+    assert moved[1] == pytest.approx(shift[-1, 1], abs=0.02), "the garment goes where the body goes"
+    assert res.quality["inside_fraction"].max() < 0.01
+    # the same physics as in the world frame (the frame's acceleration acts as a force): measured 9 mm at the
+    # abrupt start, 3-4 mm after
+    world = simulate(tpl, bv, body.faces.numpy(), 30.0, SimConfig(settle_frames=2, substeps=5, carry_horizontal=False))
+    rms = np.sqrt((np.linalg.norm(world.vertices - res.vertices, axis=-1) ** 2).mean(1))
+    assert rms.max() < 0.015

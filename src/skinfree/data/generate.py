@@ -282,7 +282,8 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
         tpl = refit_template(tpl, body, shape)
     cfg = SimConfig(**ds.manifest["sim"])
     try:
-        res = simulate(tpl, bo.vertices.numpy(), body.faces.numpy(), motion.fps, cfg, on_frame=on_frame, name=cid)
+        res = simulate(tpl, bo.vertices.numpy(), body.faces.numpy(), motion.fps, cfg, on_frame=on_frame, name=cid,
+                       root_translation=motion.root_translation)
     except SimulationFailed as e:
         atomic_write_json(ds.failed_path(cid), {"clip": cid, "error": str(e)})
         return {"clip": cid, "status": "failed", "frames": 0, "seconds": 0.0, "error": str(e)}

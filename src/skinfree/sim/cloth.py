@@ -43,6 +43,9 @@ class SimConfig:
     contact_gap: float = 0.01
     # None: on for loose garments (legs otherwise pass between skirt vertices), off for tight ones
     full_surface_contact: bool | None = None
+    # simulate in a frame that travels with the body's horizontal root translation, with its acceleration
+    # as a fictitious force: a body walking at 1.2 m/s otherwise walked through the front of a loose shirt
+    carry_horizontal: bool = True
     device: str | None = None  # None: CUDA when available, else CPU
     # failure detection
     max_stretch: float = 3.0
@@ -95,6 +98,7 @@ def simulate(
     config: SimConfig | None = None,
     on_frame: Callable[[int], None] | None = None,
     name: str = "clip",
+    root_translation: np.ndarray | None = None,
 ) -> SimResult:
     """Simulate ``template`` on a body moving through ``body_vertices``.
 
@@ -107,6 +111,8 @@ def simulate(
         config: solver settings.
         on_frame: called with the frame index after each recorded frame (progress bars).
         name: used in error messages.
+        root_translation: (T, 3) the body's root translation, metres; with ``config.carry_horizontal`` its
+            horizontal part moves the simulation frame (collisions see only the motion relative to the root).
 
     Returns:
         :class:`SimResult` with (T, N, 3) vertices.
@@ -124,6 +130,13 @@ def simulate(
     body_vertices = np.asarray(body_vertices, np.float32)
     body_faces = np.asarray(body_faces, np.int32)
     n_frames = body_vertices.shape[0]
+    carry = np.zeros((n_frames, 3), np.float32)
+    if cfg.carry_horizontal and root_translation is not None:
+        rt = np.asarray(root_translation, np.float32)
+        if rt.shape != (n_frames, 3):
+            raise SimulationFailed(f"{name}: root_translation must be ({n_frames}, 3), got {rt.shape}")
+        carry[:, :2] = rt[:, :2] - rt[0, :2]
+        body_vertices = body_vertices - carry[:, None]
     full_surface = template.loose if cfg.full_surface_contact is None else cfg.full_surface_contact
     mat = material(template, cfg)
 
@@ -152,6 +165,9 @@ def simulate(
     model.soft_contact_ke = cfg.contact_ke
     model.soft_contact_kd = cfg.contact_kd
     model.soft_contact_mu = mat["contact_mu"]
+    gravity0 = np.asarray(model.gravity.numpy(), np.float64).reshape(-1, 3)[-1].copy()
+    carry_vel = np.zeros_like(carry)
+    carry_vel[1:] = (carry[1:] - carry[:-1]) * fps
 
     pins = template.pins
     if len(pins):
@@ -188,9 +204,15 @@ def simulate(
     # frames: settle_frames copies of frame 0, then the motion
     schedule = [0] * cfg.settle_frames + list(range(n_frames))
     prev_body = body_vertices[0]
+    prev_fi = 0
     for step, fi in enumerate(schedule):
         cur_body = body_vertices[fi]
         body_vel = (cur_body - prev_body) / frame_dt
+        if cfg.carry_horizontal and root_translation is not None:
+            # the frame's change of velocity over this step, felt by the cloth as a fictitious force
+            accel = (carry_vel[fi] - carry_vel[prev_fi]) * fps
+            model.set_gravity(tuple((gravity0 - accel).tolist()))
+        prev_fi = fi
         for s in range(cfg.substeps):
             a = (s + 1) / cfg.substeps
             pts = (1 - a) * prev_body + a * cur_body
@@ -224,7 +246,7 @@ def simulate(
                 f"{name}: garment exploded at frame {fi} (max stretch {q['max_stretch']:.2f}, "
                 f"max speed {speed:.1f} m/s)"
             )
-        out[fi] = cur
+        out[fi] = cur + carry[fi]
         for k, v in q.items():
             quality[k][fi] = v
         if on_frame is not None:
