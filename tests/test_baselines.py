@@ -12,7 +12,7 @@ import torch
 from skinfree.baselines import baseline_names, fit_baseline_cli, get_baseline, load_any, predict_baseline
 from skinfree.baselines.base import PreparedClip, train_adam
 from skinfree.baselines.lbs import SkinnedGarment
-from skinfree.baselines.skinning import (
+from skinfree.body.skinning import (
     garment_bones,
     inverse_lbs,
     lbs,

@@ -1,7 +1,7 @@
 """LBS + learned canonical displacements (the TailorNet / Santesteban family).
 
 The garment takes the skinning weights of its nearest rest body vertex and follows the body's bones by
-linear blend skinning (:mod:`skinfree.baselines.skinning`). An MLP maps the pose (rotation-6D of the bones
+linear blend skinning (:mod:`skinfree.body.skinning`). An MLP maps the pose (rotation-6D of the bones
 that move the garment, plus the body shape when the training data holds several) to per-vertex
 displacements in the canonical (zero-pose) space, added before skinning:
 
@@ -44,7 +44,7 @@ from skinfree.baselines.base import (
     template_shape,
     train_adam,
 )
-from skinfree.baselines.skinning import (
+from skinfree.body.skinning import (
     blend_transforms,
     garment_bones,
     inverse_lbs,

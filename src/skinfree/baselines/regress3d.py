@@ -46,7 +46,7 @@ from skinfree.baselines.base import (
     train_adam,
 )
 from skinfree.baselines.lbs import motion_features
-from skinfree.baselines.skinning import garment_bones, nearest_skinning_weights
+from skinfree.body.skinning import garment_bones, nearest_skinning_weights
 from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError

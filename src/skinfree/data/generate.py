@@ -150,12 +150,13 @@ def _motion_digest(spec: str) -> str:
 def clip_motion(info: dict, body):
     """The anny :class:`~skinfree.motion.MotionClip` of a planned clip, exactly ``num_frames`` long."""
     from skinfree.motion import MotionClip, builtin_mocap_path, generate_motion, import_motion
+    from skinfree.motion.importer import is_mocap_source
 
     n, fps, ramp = info["num_frames"], info["fps"], info.get("ramp_s", 0.5)
     kind = info["kind"]
     if kind in ("mocap", "file"):
         src = builtin_mocap_path(info["source"]) if kind == "mocap" else Path(info["source"])
-        if src.suffix.lower() == ".npz" and not _is_mocap_npz(src):
+        if src.suffix.lower() == ".npz" and not is_mocap_source(src):
             clip = MotionClip.load(src)
             clip.check_bones(body.bone_names)
         else:
@@ -172,12 +173,6 @@ def clip_motion(info: dict, body):
         return MotionClip(info["motion"], clip.poses[:n], clip.root_translation[:n], fps, list(clip.bone_names))
     return generate_motion(kind, body.bone_names, num_frames=n, fps=fps, seed=info["seed"], ramp_s=ramp,
                            amplitude=info.get("amplitude", 1.0), name=info["motion"])
-
-
-def _is_mocap_npz(path: Path) -> bool:
-    from skinfree.motion.importer import is_mocap_source
-
-    return is_mocap_source(path)
 
 
 def build_templates(plan: Plan, out: Path) -> dict[str, dict]:

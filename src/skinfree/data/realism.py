@@ -69,7 +69,7 @@ def vertex_regions(skinning_weights: np.ndarray | torch.Tensor, bone_names: list
 
 def nearest_vertices(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """(N,) int64 index of the nearest of ``vertices`` (V, 3) to each of ``points`` (N, 3)."""
-    from skinfree.baselines.skinning import nearest_body_vertices
+    from skinfree.body.skinning import nearest_body_vertices
 
     return nearest_body_vertices(points, vertices)
 
@@ -97,7 +97,7 @@ def skin_template(
 ) -> np.ndarray:
     """Linear blend skinning of a garment with the weights of its nearest rest-body vertex.
 
-    The recipe of the ``lbs`` baseline (:mod:`skinfree.baselines.skinning`): skinning matrices are
+    The recipe of the ``lbs`` baseline (:mod:`skinfree.body.skinning`): skinning matrices are
     ``posed @ inverse(rest)`` per bone, blended by the weights. With anny, "rest" is the zero pose, which
     differs from anny's internal rest by a few mm at neck and fingers; skinning the zero-pose body this way
     rebuilds anny's posed body to ~0.01 mm mean (< 1 mm max) on generated motions.
@@ -112,7 +112,7 @@ def skin_template(
     Returns:
         (T, N, 3) float32 skinned garment vertices, metres.
     """
-    from skinfree.baselines.skinning import lbs, nearest_skinning_weights, skinning_transforms
+    from skinfree.body.skinning import lbs, nearest_skinning_weights, skinning_transforms
 
     tv = np.asarray(template_vertices, np.float32)
     if tv.ndim != 2 or tv.shape[1] != 3:

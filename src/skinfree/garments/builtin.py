@@ -202,7 +202,7 @@ def tshirt(
         key = round(float(zz), 3)
         if key not in cache:
             grid = np.linspace(-np.pi, np.pi, 73)
-            _, rr = _cross_section_radius_about(rest, trunk, zz, grid, centre)
+            _, rr = _cross_section_radius(rest, trunk, zz, grid, centre=centre)
             cache[key] = rr
         return np.interp(ang, np.linspace(-np.pi, np.pi, 73), cache[key])
 
@@ -221,21 +221,6 @@ def tshirt(
     pins = max(loops, key=lambda l: v[l, 2].mean())
     return GarmentTemplate("tshirt", "tshirt", v, f, pins, _pins_to_body(v, pins, rest), False, shape,
                            fabric="cotton_jersey")
-
-
-def _cross_section_radius_about(rest, mask, z, angles, centre, band: float = 0.02):
-    """Per-angle outer radius of the body slice |z - z0| < band about a given xy ``centre``."""
-    sel = mask & (np.abs(rest[:, 2] - z) < band)
-    d = rest[sel, :2] - centre
-    if len(d) == 0:
-        return centre, np.zeros(len(angles))
-    ang = np.arctan2(d[:, 1], d[:, 0])
-    rad = np.linalg.norm(d, axis=1)
-    out = np.zeros(len(angles))
-    for i, a in enumerate(angles):
-        near = np.abs(np.angle(np.exp(1j * (ang - a)))) < (np.pi / len(angles)) * 2.0
-        out[i] = rad[near].max() if near.any() else 0.0
-    return centre, out
 
 
 def pants(
@@ -285,11 +270,21 @@ def pants(
                            fabric="woven_cotton")
 
 
-def _cross_section_radius(rest: np.ndarray, mask: np.ndarray, z: float, angles: np.ndarray, band: float = 0.02):
-    """Per-angle outer radius and centre of the body slice |z - z0| < band (trunk vertices only)."""
+def _cross_section_radius(rest: np.ndarray, mask: np.ndarray, z: float, angles: np.ndarray, band: float = 0.02,
+                          centre: np.ndarray | None = None):
+    """Per-angle outer radius of the body slice |z - z0| < band (``mask`` vertices only) and its xy centre.
+
+    Without ``centre`` the slice's mean is the centre and an angle without body takes the slice's largest
+    radius; about a given ``centre`` such an angle has radius 0 (nothing to clear there).
+    """
     sel = mask & (np.abs(rest[:, 2] - z) < band)
     pts = rest[sel, :2]
-    c = pts.mean(0)
+    if centre is None:
+        c, empty = pts.mean(0), None
+    else:
+        c, empty = np.asarray(centre), 0.0
+    if len(pts) == 0:
+        return c, np.zeros(len(angles))
     d = pts - c
     ang = np.arctan2(d[:, 1], d[:, 0])
     rad = np.linalg.norm(d, axis=1)
@@ -297,7 +292,7 @@ def _cross_section_radius(rest: np.ndarray, mask: np.ndarray, z: float, angles: 
     for i, a in enumerate(angles):
         diff = np.abs(np.angle(np.exp(1j * (ang - a))))
         near = diff < (np.pi / len(angles)) * 2.0
-        out[i] = rad[near].max() if near.any() else rad.max()
+        out[i] = rad[near].max() if near.any() else (rad.max() if empty is None else empty)
     return c, out
 
 

@@ -56,8 +56,9 @@ class MotionClip:
     def num_frames(self) -> int:
         return int(self.poses.shape[0])
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write the clip to ``path`` (``.npz``) atomically."""
+    def save(self, path: str | os.PathLike, **extra: np.ndarray) -> None:
+        """Write the clip to ``path`` (``.npz``) atomically, with ``extra`` arrays beside it (ignored by
+        :meth:`load`)."""
         atomic_save_npz(
             path,
             name=np.array(self.name),
@@ -65,6 +66,7 @@ class MotionClip:
             root_translation=self.root_translation,
             fps=np.array(self.fps, dtype=np.float64),
             bone_names=np.array(self.bone_names),
+            **extra,
         )
 
     @classmethod

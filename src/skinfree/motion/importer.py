@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
-from skinfree.io import atomic_save_npz, load_npz
+from skinfree.io import load_npz
 from skinfree.motion.clip import MotionClip
 from skinfree.motion.retarget import (
     JointMap,
@@ -137,15 +137,7 @@ def save_imported(clip: MotionClip, report: RetargetReport, path: str | os.PathL
     path = Path(path)
     if path.suffix.lower() != ".npz":
         raise SkinfreeError(f"a motion clip is written as .npz, got {path.name!r}")
-    atomic_save_npz(
-        path,
-        name=np.array(clip.name),
-        poses=clip.poses,
-        root_translation=clip.root_translation,
-        fps=np.array(clip.fps, dtype=np.float64),
-        bone_names=np.array(clip.bone_names),
-        **report.to_arrays(),
-    )
+    clip.save(path, **report.to_arrays())
     return path
 
 

@@ -277,6 +277,5 @@ def drape(
     cfg = replace(config or SimConfig(), settle_frames=0)
     frames = max(2, int(round(seconds * fps)))
     body = np.repeat(np.asarray(rest_body, np.float32)[None], frames, 0)
-    sewn = replace(template, rest_shape=None) if template.rest_shape is None else template
-    res = simulate(sewn, body, body_faces, fps, cfg, name=f"drape of {template.name}")
+    res = simulate(template, body, body_faces, fps, cfg, name=f"drape of {template.name}")
     return replace(template, vertices=res.vertices[-1], rest_shape=template.sewn_vertices.copy())
