@@ -223,3 +223,64 @@ def test_fast_pixel_normal_loss_matches_the_image_loss():
     (fast * torch.tensor([1.0, 3.0])).sum().backward()
     torch.testing.assert_close(fast, ref)
     torch.testing.assert_close(fast_in.grad, flat(ref_in.grad))
+
+
+# -- fast mode (sparse linear solves) ---------------------------------------------------------------------
+def test_fast_mode_inverts_exact_images_at_least_as_well_as_the_paper_mode(setup):
+    s = setup
+    fast = fuse(s["v"], s["f"], s["raster"], s["pos"], s["nrm"], s["bv"], s["bf"], FusionConfig.preset("fast"), "skirt")
+    paper = fuse(s["v"], s["f"], s["raster"], s["pos"], s["nrm"], s["bv"], s["bf"], FusionConfig(), "skirt")
+    assert fast.ok and set(fast.stages) == {"init", "collision"}
+    e_fast, e_paper = rmse(fast.vertices, s["gt"]), rmse(paper.vertices, s["gt"])
+    print(f"fast {e_fast} mm, paper {e_paper} mm")
+    assert (e_fast < 1.2).all() and (e_fast <= e_paper).all(), (e_fast, e_paper)
+
+
+def test_fast_mode_smoothness_trades_noise_for_detail(setup):
+    """Noisy images: more smoothing removes more of the noise; on exact images it costs detail."""
+    s = setup
+    g = torch.Generator().manual_seed(0)
+    noisy = s["pos"] + 0.004 * torch.randn(s["pos"].shape, generator=g) * s["renderer"].mask[None]
+    err = {}
+    for smooth in (1e-4, 0.3):
+        fu = Fuser(s["v"], s["f"], s["raster"], "skirt", FusionConfig(mode="fast", smooth=smooth))
+        err[smooth] = (rmse(fu(noisy).vertices, s["gt"]).mean(), rmse(fu(s["pos"]).vertices, s["gt"]).mean())
+    print(err)
+    assert err[0.3][0] < 0.8 * err[1e-4][0]  # noise
+    assert err[1e-4][1] < err[0.3][1]  # detail
+
+
+def test_fast_mode_projects_out_of_the_body(setup):
+    s = setup
+    inner = s["gt"].clone()
+    inner[..., :2] *= 0.4  # the tube sinks inside the capsule (radius 0.08 of the tube's 0.15)
+    pos, _ = oracle_images(s["renderer"], inner, s["f"])
+    cfg = FusionConfig(mode="fast", contact_eps=0.003)
+    res = Fuser(s["v"], s["f"], s["raster"], "skirt", cfg)(pos, None, s["bv"], s["bf"])
+    from skinfree.eval.metrics import penetration
+
+    before = penetration(inner, s["bv"], s["bf"]).fraction
+    after = penetration(res.vertices, s["bv"], s["bf"]).fraction
+    print(f"inside: {before} -> {after}")
+    assert (before > 0.3).all() and (after <= 0.005).all()
+    assert res.diagnostics["collision_projection"]["moved_pct"] > 30
+
+
+def test_fast_mode_batched_equals_unbatched_and_reuses_the_body_sdf(setup):
+    s = setup
+    fu = Fuser(s["v"], s["f"], s["raster"], "skirt", FusionConfig(mode="fast"))
+    batched = fu(s["pos"], s["nrm"], s["bv"], s["bf"]).vertices
+    sdf = fu._sdf
+    again = fu(s["pos"], s["nrm"], s["bv"], s["bf"]).vertices
+    assert fu._sdf is sdf  # refitted, not rebuilt
+    torch.testing.assert_close(again, batched)
+    for b in range(3):
+        single = fu(s["pos"][b:b + 1], None, s["bv"][b:b + 1], s["bf"]).vertices
+        torch.testing.assert_close(single[0], batched[b], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("bad", [dict(mode="adam"), dict(smooth=-1.0), dict(smooth_order="cubic"),
+                                 dict(contact_eps=float("nan")), dict(refine_steps=-2)])
+def test_fast_mode_settings_are_checked(bad):
+    with pytest.raises(SkinfreeError):
+        FusionConfig(**bad)

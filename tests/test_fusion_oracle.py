@@ -115,3 +115,28 @@ def test_collision_loss_pushes_the_garment_out_of_the_body(sim_frame):
     print(f"inside the body: pushed {before:.1%}, fused without L_c {off:.1%}, with L_c {on:.2%}")
     assert before > 0.2 and off > 0.2
     assert on <= 0.005
+
+
+def test_fast_mode_agrees_with_the_paper_mode_on_a_simulated_clip(tiny_dataset, body):
+    """The fast (linear) fusion against the paper's Adam fusion on the tiny held-out clip's frames, from the
+    same exact images: within 1 mm of each other, and no farther from the truth."""
+    ds = tiny_dataset
+    (cid,) = ds.clip_ids(split="test")
+    clip = ds.load_clip(cid)
+    tmpl = ds.template(clip.template)
+    bo = ds.pose_body(clip)
+    t = list(range(0, clip.num_frames, max(1, clip.num_frames // 6)))
+    gt = to_body_frame(torch.from_numpy(clip.garment_vertices), bo.root_transform)[t]
+    bv = to_body_frame(bo.vertices, bo.root_transform)[t]
+    raster = rasterize_template(tmpl.vertices, tmpl.faces, front_back_cameras(tmpl.vertices, 256))
+    res = {}
+    for mode in ("paper", "fast"):
+        fu = Fuser(tmpl.vertices, tmpl.faces, raster, tmpl.garment_type, FusionConfig.preset("full", mode=mode))
+        pos, nrm = oracle_images(fu.renderer, gt, tmpl.faces)
+        res[mode] = fu(pos, nrm, bv, body.faces).vertices
+    between = rmse(res["fast"], res["paper"])
+    e = {m: rmse(v, gt) for m, v in res.items()}
+    print(f"paper {e['paper'].mean():.2f} mm, fast {e['fast'].mean():.2f} mm, between {between.mean():.2f} mm "
+          f"(max {between.max():.2f}) over {len(t)} frames")
+    assert (between <= 1.0).all(), between
+    assert e["fast"].mean() <= e["paper"].mean() * 1.02

@@ -175,7 +175,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--template", help="garment (needed when the dataset holds several)")
     p.add_argument("--frames", type=int, default=60, help="frames for a generated motion")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate for a generated motion")
-    p.add_argument("--fusion", default="full", help="fusion preset: init, init+Le, init+Le+Lr, full")
+    p.add_argument("--fusion", default="full", help="fusion preset: init, init+Le, init+Le+Lr, full (the paper's Adam stages) or fast (linear solves)")
     p.add_argument("--no-obj", action="store_true", help="write only the sequence .npz")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_predict)

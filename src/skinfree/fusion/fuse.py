@@ -27,6 +27,7 @@ import torch
 from skinfree.errors import SkinfreeError
 from skinfree.fusion import losses as L
 from skinfree.fusion.init import InitPlan, initial_positions, make_init_plan
+from skinfree.fusion.linear import LinearFusion
 from skinfree.fusion.sdf import BodySDF
 from skinfree.render.encoding import vertex_normals
 from skinfree.render.raster import TemplateRaster
@@ -42,6 +43,7 @@ PRESETS: dict[str, dict] = {
     "init+Le": dict(use_edge_init=True, use_normal=False),
     "init+Le+Lr": dict(use_edge_init=True, use_normal=True, use_reg=False, use_collision=False),
     "full": dict(use_edge_init=True, use_normal=True, use_reg=True, use_collision=True),
+    "fast": dict(mode="fast"),
 }
 
 
@@ -71,6 +73,15 @@ class FusionConfig:
             exact images best; on images from an imperfect network, weakly supported silhouette vertices
             then amplify its errors (on three held-out clips, 0.1 lowered Hausdorff by up to 10 mm).
         sdf_sign: sign method of the body SDF (see :mod:`skinfree.fusion.sdf`).
+        mode: ``"paper"`` (the two Adam stages above) or ``"fast"`` (sparse linear solves, prefactored per
+            garment: :mod:`skinfree.fusion.linear`; uses the fields below, ``use_normal`` and
+            ``use_collision``, and ignores the Adam settings).
+        smooth: fast mode: smoothness weight of the displacement relative to the pixel data.
+        smooth_order: fast mode: ``"membrane"`` or ``"bilaplacian"`` smoothness.
+        normal_weight: fast mode: weight of the linear normal constraints (0: positions only).
+        contact_eps: fast mode: vertices closer than this to the body (metres) are projected out to it.
+        refine_steps: fast mode: Adam steps of the paper's normal-fusion stage from the linear solution
+            (0: none; it uses ``lr``, ``lr_schedule`` and the lambdas).
     """
 
     init_steps: int = 100
@@ -89,9 +100,15 @@ class FusionConfig:
     readout: Literal["lsq", "pixel"] = "lsq"
     lsq_mu: float = 1e-3
     sdf_sign: Literal["cached", "winding", "normal"] = "cached"
+    mode: Literal["paper", "fast"] = "paper"
+    smooth: float = 0.01
+    smooth_order: Literal["membrane", "bilaplacian"] = "membrane"
+    normal_weight: float = 0.0
+    contact_eps: float = 0.002
+    refine_steps: int = 0
 
     def validate(self) -> None:
-        for name in ("init_steps", "fusion_steps"):
+        for name in ("init_steps", "fusion_steps", "refine_steps"):
             if getattr(self, name) < 0:
                 raise SkinfreeError(f"fusion.{name} must be >= 0, got {getattr(self, name)}")
         if not self.lr > 0:
@@ -110,13 +127,21 @@ class FusionConfig:
             raise SkinfreeError(f"fusion.lsq_mu must be positive, got {self.lsq_mu}")
         if self.sdf_sign not in ("cached", "winding", "normal"):
             raise SkinfreeError(f"fusion.sdf_sign must be cached, winding or normal, got {self.sdf_sign!r}")
+        if self.mode not in ("paper", "fast"):
+            raise SkinfreeError(f"fusion.mode must be paper or fast, got {self.mode!r}")
+        if self.smooth_order not in ("membrane", "bilaplacian"):
+            raise SkinfreeError(f"fusion.smooth_order must be membrane or bilaplacian, got {self.smooth_order!r}")
+        for name in ("smooth", "normal_weight", "contact_eps"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise SkinfreeError(f"fusion.{name} must be a finite number >= 0, got {v}")
 
     def __post_init__(self) -> None:
         self.validate()
 
     @classmethod
     def preset(cls, name: str, **overrides) -> "FusionConfig":
-        """One of :data:`PRESETS` ("init", "init+Le", "init+Le+Lr", "full"), with ``overrides``."""
+        """One of :data:`PRESETS` ("init", "init+Le", "init+Le+Lr", "full", "fast"), with ``overrides``."""
         if name not in PRESETS:
             raise SkinfreeError(f"unknown fusion preset {name!r} (known: {', '.join(PRESETS)})")
         return cls(**{**PRESETS[name], **overrides})
@@ -201,6 +226,11 @@ class Fuser:
         self.plan: InitPlan = make_init_plan(
             self.template, self.edges, raster, self.config.min_visible_weight, self.config.readout, self.config.lsq_mu
         )
+        self.linear: LinearFusion | None = None
+        if self.config.mode == "fast":
+            c = self.config
+            self.linear = LinearFusion(self.template, self.faces, self.edges, raster, c.smooth, c.smooth_order,
+                                       c.normal_weight if c.use_normal else 0.0)
 
     # -- input checks ------------------------------------------------------------------------------
     def _check_images(self, images, what: str) -> torch.Tensor:
@@ -245,7 +275,8 @@ class Fuser:
         pos = self._check_images(pos_images, "position")
         B = pos.shape[0]
         nrm = None
-        if cfg.use_normal and cfg.fusion_steps > 0:
+        fast = cfg.mode == "fast"
+        if cfg.use_normal and (cfg.normal_weight > 0 or cfg.refine_steps > 0 if fast else cfg.fusion_steps > 0):
             if nrm_images is None:
                 raise SkinfreeError("normal fusion needs normal images (or switch it off: use_normal=False)")
             nrm = self._check_images(nrm_images, "normal")
@@ -253,7 +284,7 @@ class Fuser:
                 raise SkinfreeError(f"{B} frames of position images but {nrm.shape[0]} of normal images")
         sdf = None
         diagnostics: dict = {"num_visible": self.plan.num_visible, "num_vertices": len(self.template)}
-        if cfg.use_normal and cfg.use_collision and cfg.fusion_steps > 0:
+        if cfg.use_collision and (fast or (cfg.use_normal and cfg.fusion_steps > 0)):
             if body_vertices is None or body_faces is None:
                 diagnostics["collision"] = "off (no posed body given)"
             else:
@@ -262,12 +293,14 @@ class Fuser:
                 if bv.ndim != 3 or bv.shape[0] != B or bv.shape[2] != 3:
                     raise SkinfreeError(f"posed body vertices must be ({B}, Vb, 3), got {tuple(bv.shape)}")
                 t0 = time.perf_counter()
-                sdf = BodySDF(bv, body_faces, sign_mode=cfg.sdf_sign)
+                sdf = self._body_sdf(bv, body_faces, "normal" if fast else cfg.sdf_sign)
                 diagnostics["sdf_build_seconds"] = time.perf_counter() - t0
                 diagnostics["collision"] = "on"
         else:
             diagnostics["collision"] = "off (config)"
 
+        if self.linear is not None:
+            return self._fast(pos, nrm, sdf, diagnostics)
         failed: dict[int, str] = {}
         stages: dict[str, torch.Tensor] = {}
         t0 = time.perf_counter()
@@ -290,26 +323,8 @@ class Fuser:
             stages["edge_init"] = x.clone()
 
         if nrm is not None:
-            target1 = x.detach().clone()
-            lam_rn = cfg.lambda_rn_for(self.garment_type)
-            nrm_target = self.renderer.pixels(nrm).transpose(0, 1).contiguous()  # (P, B, 3) covered pixels
-            nrm_target = nrm_target / nrm_target.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-
-            def normal_terms(v: torch.Tensor) -> dict[str, tuple[float, torch.Tensor]]:
-                n = vertex_normals(v, self.faces)
-                terms = {"L_r": (1.0, self._normal_render_loss(n, nrm_target))}
-                if cfg.use_reg:
-                    terms["L_rn"] = (lam_rn, L.normal_consistency_loss(n, self.edges))
-                    terms["L_e"] = (cfg.lambda_e, L.edge_loss(v, self.edges, self.rest_lengths))
-                    terms["L_rv"] = (cfg.lambda_rv, L.displacement_loss(v, target1))
-                if sdf is not None:
-                    terms["L_c"] = (cfg.lambda_c, L.collision_loss(sdf(v, outside_bound_ok=True)))
-                return terms
-
-            x, diagnostics["normal"] = self._optimise("normal", x, cfg.fusion_steps, normal_terms, failed)
+            x = self._normal_stage(x, nrm, sdf, cfg.fusion_steps, failed, diagnostics)
             stages["normal"] = x.clone()
-            if sdf is not None:
-                diagnostics["normal"]["sdf_stats"] = dict(sdf.stats)
 
         x = x.detach().to(torch.float32)
         bad = ~torch.isfinite(x).flatten(1).all(1)
@@ -318,6 +333,78 @@ class Fuser:
                 failed.setdefault(b, "non-finite vertices at the end")
                 x[b] = stages["init"][b] if torch.isfinite(stages["init"][b]).all() else self.template
         return FusionResult(x, stages, self.plan.visible.clone(), diagnostics, failed)
+
+    def _body_sdf(self, body_vertices: torch.Tensor, body_faces, sign_mode: str) -> BodySDF:
+        """The posed bodies' SDF; refits the previous call's BVHs when the batch has the same shape (a
+        clip's batches), which costs a fraction of a build."""
+        old = getattr(self, "_sdf", None)
+        bf = torch.as_tensor(np.asarray(body_faces) if not torch.is_tensor(body_faces) else body_faces)
+        if (old is not None and old.sign_mode == sign_mode and old.num_frames == body_vertices.shape[0]
+                and old.num_body_vertices == body_vertices.shape[1] and torch.equal(self._sdf_faces, bf)):
+            old.update(body_vertices)
+            old.stats = dict.fromkeys(old.stats, 0)
+            return old
+        self._sdf = BodySDF(body_vertices, bf, sign_mode=sign_mode)
+        self._sdf_faces = bf
+        return self._sdf
+
+    def _normal_stage(self, x: torch.Tensor, nrm: torch.Tensor, sdf: BodySDF | None, steps: int,
+                      failed: dict[int, str], diagnostics: dict, name: str = "normal") -> torch.Tensor:
+        """Normal fusion: ``steps`` Adam steps of ``L_r + lambda_rn L_rn + lambda_e L_e + lambda_rv L_rv +
+        lambda_c L_c`` from ``x`` (B, N, 3)."""
+        cfg = self.config
+        target1 = x.detach().clone()
+        lam_rn = cfg.lambda_rn_for(self.garment_type)
+        nrm_target = self.renderer.pixels(nrm).transpose(0, 1).contiguous()  # (P, B, 3) covered pixels
+        nrm_target = nrm_target / nrm_target.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+        def normal_terms(v: torch.Tensor) -> dict[str, tuple[float, torch.Tensor]]:
+            n = vertex_normals(v, self.faces)
+            terms = {"L_r": (1.0, self._normal_render_loss(n, nrm_target))}
+            if cfg.use_reg:
+                terms["L_rn"] = (lam_rn, L.normal_consistency_loss(n, self.edges))
+                terms["L_e"] = (cfg.lambda_e, L.edge_loss(v, self.edges, self.rest_lengths))
+                terms["L_rv"] = (cfg.lambda_rv, L.displacement_loss(v, target1))
+            if sdf is not None:
+                terms["L_c"] = (cfg.lambda_c, L.collision_loss(sdf(v, outside_bound_ok=True)))
+            return terms
+
+        x, diagnostics[name] = self._optimise(name, x, steps, normal_terms, failed)
+        if sdf is not None:
+            diagnostics[name]["sdf_stats"] = dict(sdf.stats)
+        return x
+
+    def _fast(self, pos: torch.Tensor, nrm: torch.Tensor | None, sdf: BodySDF | None, diagnostics: dict) -> FusionResult:
+        """Fast mode: linear solves (:mod:`skinfree.fusion.linear`)."""
+        lin = self.linear
+        stages: dict[str, torch.Tensor] = {}
+        t0 = time.perf_counter()
+        x = lin.positions(pos)
+        stages["init"] = torch.from_numpy(x).to(torch.float32)
+        diagnostics["init"] = {"seconds": time.perf_counter() - t0}
+        if nrm is not None and lin.normal_weight > 0:
+            t0 = time.perf_counter()
+            x = lin.with_normals(x, pos, nrm)
+            stages["linear_normal"] = torch.from_numpy(x).to(torch.float32)
+            diagnostics["linear_normal"] = {"seconds": time.perf_counter() - t0, "edges": len(lin.normal_edges)}
+        failed: dict[int, str] = {}
+        if nrm is not None and self.config.refine_steps > 0:
+            xt = self._normal_stage(torch.from_numpy(x).to(torch.float32), nrm, sdf, self.config.refine_steps,
+                                    failed, diagnostics)
+            stages["normal"] = xt.clone()
+            x = xt.double().numpy()
+        if sdf is not None:
+            t0 = time.perf_counter()
+            x, moved = lin.project_out(x, sdf, self.config.contact_eps)
+            stages["collision"] = torch.from_numpy(x).to(torch.float32)
+            diagnostics["collision_projection"] = {"seconds": time.perf_counter() - t0,
+                                                   "moved_pct": 100.0 * float(moved.mean())}
+        out = torch.from_numpy(x).to(torch.float32)
+        bad = ~torch.isfinite(out).flatten(1).all(1)
+        for b in torch.nonzero(bad).squeeze(1).tolist():  # a singular solve; never hand out NaN
+            failed[b] = "non-finite vertices from the linear solve"
+            out[b] = self.template
+        return FusionResult(out, stages, self.plan.visible.clone(), diagnostics, failed)
 
     def _normal_render_loss(self, normals: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """L_r on the covered pixels only (the silhouette): ``mean_p |nhat_p - n_p|_1``, (B,).

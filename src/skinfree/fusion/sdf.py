@@ -141,7 +141,7 @@ class BodySDF:
         indices = wp.array(bf.reshape(-1), dtype=wp.int32, device="cpu")
         self._points = [wp.array(bv[b], dtype=wp.vec3, device="cpu") for b in range(self.num_frames)]
         self._meshes = [
-            wp.Mesh(points=p, indices=indices, support_winding_number=True) for p in self._points
+            wp.Mesh(points=p, indices=indices, support_winding_number=sign_mode != "normal") for p in self._points
         ]
         self._ids = wp.array([m.id for m in self._meshes], dtype=wp.uint64, device="cpu")
         self._cache: dict | None = None
