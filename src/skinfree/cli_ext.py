@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
+from skinfree.threads import add_threads_argument, set_threads
 
 
 def _cmd_render(a: argparse.Namespace) -> int:
@@ -68,6 +69,7 @@ def _cmd_predict(a: argparse.Namespace) -> int:
     from skinfree.viz.export import export_obj
     from skinfree.viz.sequence import GarmentSequence
 
+    set_threads(a.threads)
     gp = GarmentPredictor(a.run, a.data, FusionConfig.preset(a.fusion))
     body = get_body()
     motion, gt, shape, clip_template = resolve_motion(a.motion, gp.dataset, body, a.frames, a.fps)
@@ -125,6 +127,7 @@ def _cmd_baseline(a: argparse.Namespace) -> int:
 def _cmd_demo(a: argparse.Namespace) -> int:
     from skinfree.demo import format_summary, run_demo
 
+    set_threads(a.threads)
     r = run_demo(a.out, preset=a.preset, train_minutes=a.train_minutes, jobs=a.jobs, progress=not a.quiet)
     print(format_summary(r))
     return 0
@@ -147,6 +150,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--preset", default="demo", help="dataset preset (tiny for a quick check)")
     d.add_argument("--train-minutes", type=float, default=3.5, help="time budget per network")
     d.add_argument("--jobs", type=int, default=2, help="parallel simulation processes")
+    add_threads_argument(d)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_cmd_demo)
     r = sub.add_parser("render", help="write the position/normal images of one frame as PNGs + a contact sheet")
@@ -177,6 +181,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="frame rate for a generated motion")
     p.add_argument("--fusion", default="full", help="fusion preset: init, init+Le, init+Le+Lr, full (the paper's Adam stages) or fast (linear solves)")
     p.add_argument("--no-obj", action="store_true", help="write only the sequence .npz")
+    add_threads_argument(p)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_predict)
 

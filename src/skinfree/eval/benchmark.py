@@ -254,7 +254,12 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     methods = [METHODS[n] for n in cfg.methods]
     folders = {(m.name, g): out / "models" / g / m.name for m in methods for g in garments}
     ctx = get_context("spawn")
-    threads = threads or max(1, (os.cpu_count() or 1) // jobs)
+    from skinfree.threads import default_threads, set_threads
+
+    if threads is not None and threads < 1:
+        raise SkinfreeError(f"--threads must be >= 1, got {threads}")
+    eval_threads = threads  # the evaluation runs in this process alone
+    threads = threads or default_threads(jobs)
 
     def run_units(units: list[tuple[str, tuple, float]], desc: str, fn) -> None:
         if not units:
@@ -328,6 +333,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
 
     # 4. metrics and report (every prediction is cached by now)
     t0 = time.perf_counter()
+    set_threads(eval_threads)
     res = evaluate(eval_methods, data, report, fusion_ablation=cfg.fusion_ablation, images=cfg.images,
                    progress=progress, templates=list(garments))
     seconds["evaluate"] = time.perf_counter() - t0
@@ -366,7 +372,7 @@ def _cmd_benchmark(a: argparse.Namespace) -> int:
                           iterations=a.iterations, train_overrides=a.set or [],
                           baseline_overrides=a.baseline_set or [],
                           fusion_ablation=not a.no_fusion_ablation, images=not a.no_images)
-    s = run_benchmark(a.out, cfg, jobs=a.jobs, progress=not a.quiet)
+    s = run_benchmark(a.out, cfg, jobs=a.jobs, threads=a.threads, progress=not a.quiet)
     print(format_summary(s))
     return 0
 
@@ -386,6 +392,8 @@ def register_cli(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--baseline-set", action="append", metavar="NAME.KEY=VALUE",
                    help="baseline setting, e.g. lbs.steps=500")
     b.add_argument("--jobs", type=int, default=2, help="worker processes")
+    b.add_argument("--threads", type=int, default=None,
+                   help="torch threads per worker (default: the cores not already busy, shared out)")
     b.add_argument("--no-fusion-ablation", action="store_true", help="skip the fusion-loss ablation")
     b.add_argument("--no-images", action="store_true", help="tables and plots only")
     b.add_argument("--quiet", action="store_true")

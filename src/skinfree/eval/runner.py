@@ -425,6 +425,9 @@ def _side_by_side(results: dict, ds, out: Path, methods: list[Method]) -> list[P
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
+    from skinfree.threads import set_threads
+
+    set_threads(a.threads)
     methods = merge_methods([parse_method(s) for s in a.runs])
     res = evaluate(methods, a.data, a.out, fusion_ablation=a.fusion_ablation, images=not a.no_images,
                    progress=not a.quiet)
@@ -447,5 +450,8 @@ def register_cli(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--fusion-ablation", action="store_true",
                    help="also evaluate the first run with fusion stages switched off (Table 4, right)")
     e.add_argument("--no-images", action="store_true", help="tables and plots only")
+    from skinfree.threads import add_threads_argument
+
+    add_threads_argument(e)
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_cmd_evaluate)

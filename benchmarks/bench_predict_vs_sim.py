@@ -1,0 +1,163 @@
+"""Predicting against simulating: one clip, one run, one machine.
+
+    .venv/bin/python benchmarks/bench_predict_vs_sim.py --data runs/demo/data --garment tshirt [--frames 30]
+        [--run runs/demo/run] [--fusion fast] [--motion 131_01_walk@4.5-6.5] [--threads N] [--batch 16]
+
+Simulates the clip with newton (the dataset's simulation settings, after a kernel warm-up) and predicts
+it (body, render, networks, fusion, timed apart). With ``--run`` the run's trained networks are used;
+without, networks of ``--config`` with random weights (the same cost: timing does not depend on the
+weights) and the dataset's templates. The last line is ``ratio: X.X`` (simulate / predict seconds per frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+import torch
+
+
+def _predictor(a, ds):
+    """(GarmentPredictor-like object with .cache/.net/._fuser, label)."""
+    from skinfree.fusion.fuse import FusionConfig
+    from skinfree.fusion.predict import GarmentPredictor
+
+    fusion = FusionConfig.preset(a.fusion)
+    if a.run:
+        return GarmentPredictor(a.run, a.data, fusion), f"trained run {a.run}"
+    from skinfree.model.network import TransferNet
+    from skinfree.model.predictor import Predictor
+    from skinfree.render.encoding import PositionEncoding
+    from skinfree.render.image_dataset import RenderCache
+    from skinfree.train.config import make_train_config
+
+    cfg = make_train_config(a.config, [])
+    size = a.image_size or cfg.model.image_size
+    cfg.model.image_size = size
+    cache = RenderCache(ds, size)
+    if not ds.clip_ids(split="train"):  # templates only: any encoding costs the same
+        v = np.concatenate([cache.template_vertices(g) for g in ds.template_names])
+        pad = 0.5 * (v.max(0) - v.min(0)).max()
+        cache._encoding = PositionEncoding(v.min(0) - pad, v.max(0) + pad)
+    gp = GarmentPredictor.__new__(GarmentPredictor)
+    gp.run, gp.cache, gp.fusion, gp._fusers = None, cache, fusion, {}
+    gp.net = Predictor({m: TransferNet(cfg.model, load_pretrained=False) for m in ("pos", "nrm")}, cfg)
+    gp.templates = ds.template_names
+    return gp, f"untrained {a.config} networks at {size} px"
+
+
+def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> tuple[float, float]:
+    """(GFLOP per frame of both networks, measured fp32 matmul GFLOP/s): the FLOP floor of the networks is
+    their FLOPs at the machine's matmul throughput."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    out = body.forward(poses[:batch], trans[:batch], shape)
+    img = gp.cache.render_body_images(out.vertices, out.root_transform, garment, shape)
+    gp.net.clear_cache()  # count the template encoding too, as prediction pays it once per garment
+    with FlopCounterMode(display=False) as fc:
+        gp.net.predict(garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
+                       {"pos": img["body_pos"], "nrm": img["body_nrm"]})
+    gflop = fc.get_total_flops() / 1e9 / batch
+    x = torch.randn(1024, 1024)
+    x @ x
+    t = time.perf_counter()
+    for _ in range(8):
+        x @ x
+    peak = 8 * 2 * 1024 ** 3 / (time.perf_counter() - t) / 1e9
+    return gflop, peak
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="dataset folder holding the garment template")
+    ap.add_argument("--garment", required=True)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--motion", default="131_01_walk@4.5-6.5", help="motion spec (as for data generate)")
+    ap.add_argument("--run", help="trained run (default: untrained networks of --config)")
+    ap.add_argument("--config", default="cpu", help="training config whose networks are timed without --run")
+    ap.add_argument("--image-size", type=int, help="image size without --run (default: the config's)")
+    ap.add_argument("--fusion", default="fast", help="fusion preset (fast, full, ...)")
+    ap.add_argument("--batch", type=int, default=16, help="frames per network/fusion batch")
+    ap.add_argument("--threads", type=int, help="torch threads (default: the cores not already busy)")
+    a = ap.parse_args()
+
+    from skinfree.body import get_body
+    from skinfree.cli_ext import resolve_motion
+    from skinfree.data.dataset import GarmentDataset
+    from skinfree.errors import SkinfreeError
+    from skinfree.render.normalize import to_body_frame
+    from skinfree.sim.cloth import SimConfig, simulate
+    from skinfree.threads import set_threads
+
+    try:
+        threads = set_threads(a.threads)
+        ds = GarmentDataset(a.data)
+        if a.garment not in ds.template_names:
+            raise SkinfreeError(f"{a.data} has no garment {a.garment!r} (has {', '.join(ds.template_names)})")
+        tpl = ds.template(a.garment)
+        body = get_body(ds.manifest.get("body", "anny"))
+        motion, _, _, _ = resolve_motion(a.motion, None, body, a.frames, 30.0)
+        if motion.num_frames < a.frames:
+            raise SkinfreeError(f"motion {a.motion} has {motion.num_frames} frames, fewer than --frames {a.frames}")
+        poses = torch.from_numpy(motion.poses[: a.frames])
+        trans = torch.from_numpy(motion.root_translation[: a.frames])
+        gp, label = _predictor(a, ds)
+    except SkinfreeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    shape = tpl.body_shape
+    print(f"{a.garment}: {tpl.num_vertices} vertices, {a.frames} frames of {a.motion}, {threads} torch thread(s), "
+          f"{label}, fusion {a.fusion!r}")
+
+    # simulation (the dataset's settings; the warm-up compiles or loads the kernels)
+    bo = body.forward(poses, trans, shape)
+    bv, bf = bo.vertices.numpy(), body.faces.numpy()
+    cfg = SimConfig(**{**ds.manifest["sim"], "settle_frames": 0})
+    simulate(tpl, bv[:2], bf, motion.fps, cfg)
+    t0 = time.perf_counter()
+    simulate(tpl, bv, bf, motion.fps, cfg)
+    sim = (time.perf_counter() - t0) / a.frames
+
+    # prediction, by part (a warm-up batch first: template tokens, rasters, SDF build, solver factorisation)
+    fuser = gp._fuser(a.garment)
+    parts = {"body": 0.0, "render": 0.0, "networks": 0.0, "fusion": 0.0}
+    tmpl_img = gp.cache.template_images(a.garment)
+    enc = gp.cache.encoding()
+    from skinfree.render.encoding import decode_normals
+
+    def run_batch(sl, timed: bool) -> None:
+        t = time.perf_counter()
+        out = body.forward(poses[sl], trans[sl], shape)
+        t1 = time.perf_counter()
+        img = gp.cache.render_body_images(out.vertices, out.root_transform, a.garment, shape)
+        t2 = time.perf_counter()
+        net = gp.net.predict(a.garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
+                             {"pos": img["body_pos"], "nrm": img["body_nrm"]})
+        pos, nrm = enc.decode(net["pos"], dim=2), decode_normals(net["nrm"], normalize=True, dim=2)
+        t3 = time.perf_counter()
+        fuser(pos, nrm, to_body_frame(out.vertices, out.root_transform), body.faces)
+        t4 = time.perf_counter()
+        if timed:
+            for k, dt in zip(parts, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
+                parts[k] += dt
+
+    run_batch(slice(0, min(a.batch, a.frames)), timed=False)
+    for s in range(0, a.frames, a.batch):
+        run_batch(slice(s, min(a.frames, s + a.batch)), timed=True)
+    per = {k: v / a.frames for k, v in parts.items()}
+    floor = _network_floor(gp, a.garment, tmpl_img, body, poses, trans, shape, min(a.batch, a.frames))
+    pred = sum(per.values())
+    print(f"simulate: {sim:.3f} s/frame")
+    print("predict:  {:.3f} s/frame (".format(pred) + ", ".join(f"{k} {v:.4f}" for k, v in per.items()) + ")")
+    gflop, peak = floor
+    print(f"networks: {gflop:.2f} GFLOP/frame; floor {1000 * gflop / peak:.1f} ms/frame at this machine's "
+          f"{peak:.0f} GFLOP/s (fp32 matmul, same threads); measured {1000 * per['networks']:.1f} ms/frame = "
+          f"{per['networks'] * peak / gflop:.2f}x the floor")
+    print(f"ratio: {sim / pred:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
