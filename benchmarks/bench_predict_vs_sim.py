@@ -84,7 +84,7 @@ def main() -> int:
     a = ap.parse_args()
 
     from skinfree.body import get_body
-    from skinfree.cli_ext import resolve_motion
+    from skinfree.data.generate import clip_motion, motion_record
     from skinfree.data.dataset import GarmentDataset
     from skinfree.errors import SkinfreeError
     from skinfree.render.normalize import to_body_frame
@@ -98,9 +98,8 @@ def main() -> int:
             raise SkinfreeError(f"{a.data} has no garment {a.garment!r} (has {', '.join(ds.template_names)})")
         tpl = ds.template(a.garment)
         body = get_body(ds.manifest.get("body", "anny"))
-        motion, _, _, _ = resolve_motion(a.motion, None, body, a.frames, 30.0)
-        if motion.num_frames < a.frames:
-            raise SkinfreeError(f"motion {a.motion} has {motion.num_frames} frames, fewer than --frames {a.frames}")
+        # as data generation makes a clip: ramped in from the rest pose, so the cloth does not start mid-stride
+        motion = clip_motion({**motion_record(a.motion), "num_frames": a.frames, "fps": 30.0, "ramp_s": 0.5}, body)
         poses = torch.from_numpy(motion.poses[: a.frames])
         trans = torch.from_numpy(motion.root_translation[: a.frames])
         gp, label = _predictor(a, ds)
@@ -111,14 +110,19 @@ def main() -> int:
     print(f"{a.garment}: {tpl.num_vertices} vertices, {a.frames} frames of {a.motion}, {threads} torch thread(s), "
           f"{label}, fusion {a.fusion!r}")
 
-    # simulation (the dataset's settings; the warm-up compiles or loads the kernels)
+    # simulation as data generation runs it (the dataset's settings, settle frames included in the
+    # per-frame cost); the warm-up compiles or loads the kernels
     bo = body.forward(poses, trans, shape)
     bv, bf = bo.vertices.numpy(), body.faces.numpy()
-    cfg = SimConfig(**{**ds.manifest["sim"], "settle_frames": 0})
-    simulate(tpl, bv[:2], bf, motion.fps, cfg)
+    cfg = SimConfig(**ds.manifest["sim"])
+    simulate(tpl, bv[:2], bf, motion.fps, SimConfig(**{**ds.manifest["sim"], "settle_frames": 0}))
     t0 = time.perf_counter()
-    simulate(tpl, bv, bf, motion.fps, cfg)
-    sim = (time.perf_counter() - t0) / a.frames
+    try:
+        simulate(tpl, bv, bf, motion.fps, cfg, root_translation=motion.root_translation[: a.frames])
+    except SkinfreeError as e:
+        print(f"error: the simulation failed, no ratio: {e}", file=sys.stderr)
+        return 2
+    sim = (time.perf_counter() - t0) / (a.frames + cfg.settle_frames)
 
     # prediction, by part (a warm-up batch first: template tokens, rasters, SDF build, solver factorisation)
     fuser = gp._fuser(a.garment)

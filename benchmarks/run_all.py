@@ -9,11 +9,24 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
+#: scripts that measure a trained run: they take the demo's (``make demo``) and are skipped without it
+DEMO = HERE.parent / "runs" / "demo"
+NEEDS_DEMO = {
+    "bench_error_budget.py": ["--run", str(DEMO / "run")],
+    "bench_fusion_modes.py": ["--run", str(DEMO / "run")],
+    "bench_predict_vs_sim.py": ["--data", str(DEMO / "data"), "--run", str(DEMO / "run"), "--garment", "tshirt"],
+}
+
+
 def main() -> int:
     failed = []
     for script in sorted(HERE.glob("bench_*.py")):
         print(f"\n=== {script.name} ===", flush=True)
-        if subprocess.run([sys.executable, str(script)]).returncode != 0:
+        args = NEEDS_DEMO.get(script.name, [])
+        if args and not (DEMO / "run" / "dataset.json").exists():
+            print(f"skipped: needs a trained demo run in {DEMO} (make demo)")
+            continue
+        if subprocess.run([sys.executable, str(script), *args]).returncode != 0:
             failed.append(script.name)
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
