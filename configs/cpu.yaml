@@ -2,6 +2,8 @@
 # in minutes on a 2-core machine. Same design as the paper's network (configs/paper.yaml), scaled down:
 # 64x64 renders, a 4-block ViT of DINO's ViT-Ti width with 8x8 patches (8x8 = 64 tokens of width 192),
 # K=2 refinement blocks. No pretrained weights exist at this size, so the whole encoder is trained.
+# One change beyond the paper: the decoder's residual is added to a closed-form ridge map of the posed-body
+# image (model.base: ridge) instead of the template image.
 model:
   image_size: 64
   encoder:
@@ -26,6 +28,9 @@ model:
     min_channels: 32
     groups: 8
   separate_body_encoder: false
+  base: ridge                 # beyond the paper: residual over a ridge map of the body image (paper: template)
+  base_components: 32
+  base_lambda: 1.0
 data:
   val_split: test
   val_max_frames: 96

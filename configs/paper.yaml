@@ -27,6 +27,9 @@ model:
     min_channels: 32
     groups: 8
   separate_body_encoder: false
+  base: template              # the paper: output = template + decoder residual
+  base_components: 32
+  base_lambda: 1.0
 data:
   val_split: test
   val_max_frames: 256

@@ -115,7 +115,7 @@ def test_lsq_readout_beats_single_pixel(setup):
 def test_presets_run_the_stages_they_name(setup):
     s = setup
     want = {"init": ["init"], "init+Le": ["init", "edge_init"], "init+Le+Lr": ["init", "edge_init", "normal"],
-            "full": ["init", "edge_init", "normal"]}
+            "full": ["init", "edge_init", "normal"], "fast": ["init", "collision"]}
     for name in PRESETS:
         cfg = FusionConfig.preset(name, init_steps=3, fusion_steps=3)
         res = fuse(s["v"], s["f"], s["raster"], s["pos"], s["nrm"], s["bv"], s["bf"], cfg)

@@ -216,3 +216,61 @@ def test_train_cli_on_rendered_frames(tiny_dataset_dir, tmp_path):
     assert load_checkpoint(run / "pos", with_optim=False)[2]["step"] == 5
     with pytest.raises(SkinfreeError, match="model.image_size changed"):
         train_cli(None, tiny_dataset_dir, run, ["model.image_size=64"], resume=True, modality="pos")
+
+
+# -- the ridge base (model.base: ridge) -----------------------------------------------------------------
+def test_ridge_base_fits_a_linear_map_and_is_zero_off_the_garment():
+    from skinfree.model.linear_base import RidgeBase
+
+    g = torch.Generator().manual_seed(0)
+    t, shape = 40, (2, 3, 8, 8)
+    body = torch.zeros(t, *shape)
+    pose = torch.rand(t, 5, generator=g)  # a body image is a linear function of 5 pose numbers
+    body[..., 2:6, 2:6] = (0.5 + pose @ torch.randn(5, 96, generator=g) * 0.1).view(t, 2, 3, 4, 4)
+    a = torch.randn(2 * 3 * 16, 2 * 3 * 64, generator=g) * 0.05
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    core = body[..., 2:6, 2:6].reshape(t, -1)
+    target = ((core @ a).view(t, *shape) + 0.3) * mask  # linear in the body, nonzero where there is no body
+    rb = RidgeBase(components=47, lam=0.0)
+    info = rb.fit("shirt", body[:30], target[:30], mask)
+    pred = rb(["shirt"] * 10, body[30:])
+    assert info["components"] == 29 and rb.garments == ["shirt"]
+    assert (pred * (1 - mask)).abs().max() == 0  # nothing off the silhouette
+    on = mask.expand_as(pred[0]) > 0
+    ring = on.clone()
+    ring[..., 2:6, 2:6] = False  # garment pixels with no body under them
+    err = (pred - target[30:]).abs()
+    assert err[:, on].mean() < 0.01 * (target[30:] - target[:30].mean(0)).abs()[:, on].mean()
+    assert err[:, ring].mean() < 1e-3  # the anchors there come from the global map, not from the empty pixels
+    with pytest.raises(SkinfreeError, match="not fitted for garment 'skirt'"):
+        rb(["skirt"], body[:1])
+
+
+def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path):
+    from skinfree.model import TransferNet
+    from skinfree.train.trainer import fit_ridge_base
+
+    cfg = tiny("model.base=ridge", "model.base_components=8", "iterations=30", "val_every=15", "ckpt_every=30",
+               "optim.lr=3e-3")
+    garments = ("shirt", "skirt")
+    tr = SyntheticFrames(48, 16, templates=garments)
+    va = SyntheticFrames(16, 16, templates=garments, seed=1)
+    net = TransferNet(cfg.model, load_pretrained=False)
+    fit_ridge_base(net, tr, "pos", quiet=True)
+    batch = collate([va[i] for i in range(6)])
+    untrained = predict_views(net, batch["template_pos"], batch["body_pos"], names=batch["template"])
+    torch.testing.assert_close(untrained, net.ridge(batch["template"], batch["body_pos"]))  # decoder starts at 0
+    with pytest.raises(SkinfreeError, match="garment name of every frame"):
+        predict_views(net, batch["template_pos"], batch["body_pos"])
+
+    run = train(cfg, tr, va, tmp_path / "run", modality="pos", quiet=True)
+    models, saved = load_run(run)
+    assert saved.model.base == "ridge" and models["pos"].ridge.garments == list(garments)
+    hist = load_checkpoint(run / "pos", with_optim=False)[2]["history"]
+    assert hist[-1]["mae"] < hist[-1]["baseline_mae"]
+    out = Predictor(models, saved).predict_batch(batch)["pos"]
+    direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"])
+    assert torch.allclose(out, direct, atol=1e-5)
+    with pytest.raises(SkinfreeError, match="base"):
+        tiny("model.base=pca")

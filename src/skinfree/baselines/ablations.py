@@ -8,6 +8,8 @@ so the ablated model trains and is evaluated exactly like ours:
   cross-attended to.
 - ``resnet_encoder`` (ResNet Encoder): a ResNet-50 (stride-16 features projected to tokens) replaces the
   DINO ViT encoder.
+- ``ridge_base`` (beyond the paper): the decoder's residual is added to a closed-form ridge map from the
+  posed-body image instead of the template image (:mod:`skinfree.model.linear_base`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from skinfree.errors import SkinfreeError
 NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_body_attn": ["model.refine.body_attention=false"],
     "resnet_encoder": ["model.encoder.arch=resnet50"],
+    "ridge_base": ["model.base=ridge"],
 }
 
 

@@ -55,7 +55,8 @@ def _methods() -> dict[str, BenchMethod]:
         BenchMethod("lbs_it", "LBS + IT", "baseline", "lbs_it"),
         BenchMethod("auto_uv", "Auto-UV", "baseline", "auto_uv"),
     ]
-    labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder"}
+    labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder",
+              "ridge_base": "+ ridge base (beyond the paper)"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 

@@ -64,8 +64,10 @@ class Method:
 
 
 def fusion_ablation_methods(m: Method) -> list[Method]:
-    """``m`` with each reduced fusion preset (Table 4, right), labelled ``LABEL [preset]``."""
-    return [replace(m, label=f"{m.label} [{f}]", role="fusion:" + f, fusion=f) for f in FUSION_ABLATION[:-1]]
+    """``m`` with each reduced fusion preset (Table 4, right) and the fast linear fusion, labelled
+    ``LABEL [preset]``."""
+    return [replace(m, label=f"{m.label} [{f}]", role="fusion:" + f, fusion=f)
+            for f in (*FUSION_ABLATION[:-1], "fast")]
 
 
 def parse_method(spec: str) -> Method:

@@ -15,6 +15,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.model.config import ModelConfig
 from skinfree.model.decoder import Decoder
 from skinfree.model.encoder import Encoder, build_encoder
+from skinfree.model.linear_base import RidgeBase
 from skinfree.model.refine import Refiner
 
 MODALITIES = ("pos", "nrm")
@@ -43,6 +44,7 @@ class TransferNet(nn.Module):
         self.refine = Refiner(dim, cfg.refine.num_blocks, cfg.refine.num_heads, cfg.refine.mlp_ratio,
                               cfg.refine.body_attention, grid if cfg.refine.cross_pos else 0)
         self.decoder = Decoder(dim, grid, stride, cfg.decoder)
+        self.ridge: RidgeBase | None = RidgeBase(cfg.base_components, cfg.base_lambda) if cfg.base == "ridge" else None
 
     def check_images(self, x: torch.Tensor, name: str) -> None:
         """Raise :class:`SkinfreeError` unless ``x`` is (N, 3, S, S) with S the network's image size."""
@@ -65,8 +67,10 @@ class TransferNet(nn.Module):
         return enc(body)
 
     def forward(self, template: torch.Tensor, body: torch.Tensor, garment_tokens: torch.Tensor | None = None,
-                template_groups: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
-        """Predicted posed-garment image (N, 3, H, W) = template + decoder(refine(garment, body)).
+                template_groups: tuple[torch.Tensor, torch.Tensor] | None = None,
+                base: torch.Tensor | None = None) -> torch.Tensor:
+        """Predicted posed-garment image (N, 3, H, W) = base + decoder(refine(garment, body)), the base being
+        the template image (the paper) or ``base`` (N, 3, H, W) (the ridge base of :func:`predict_views`).
 
         Args:
             template: (N, 3, H, W) template image of this modality, in [0, 1].
@@ -87,7 +91,7 @@ class TransferNet(nn.Module):
                 garment_tokens = self.encode_garment(template)
         b = self.encode_body(body)
         g = self.refine(garment_tokens, b)
-        return template + self.decoder(g)
+        return (template if base is None else base) + self.decoder(g)
 
     def num_parameters(self, trainable_only: bool = False) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
@@ -136,7 +140,8 @@ def predict_views(net: nn.Module, template: torch.Tensor, body: torch.Tensor,
     """Run ``net`` on multi-view batches: template/body (B, V, 3, H, W) -> prediction (B, V, 3, H, W).
 
     ``garment_tokens`` may be (V, M, D) (one garment, cached) and is then repeated over the batch;
-    ``names`` (B garment names) lets frames of one garment share one template encoding.
+    ``names`` (B garment names) lets frames of one garment share one template encoding; a network with a
+    ridge base needs them (its base is per garment).
     """
     if template.ndim != 5 or body.ndim != 5:
         raise SkinfreeError(f"expected (B, V, 3, H, W) images, got {tuple(template.shape)} and {tuple(body.shape)}")
@@ -147,5 +152,11 @@ def predict_views(net: nn.Module, template: torch.Tensor, body: torch.Tensor,
             bsz * views, *garment_tokens.shape[1:])
     elif garment_tokens is None:
         groups = template_groups(template, names)
-    out = net(fold_views(template), fold_views(body), garment_tokens, groups)
+    ridge = getattr(getattr(net, "module", net), "ridge", None)
+    base = None
+    if ridge is not None:
+        if names is None or len(names) != bsz:
+            raise SkinfreeError("a network with a ridge base needs the garment name of every frame")
+        base = fold_views(ridge(names, body))
+    out = net(fold_views(template), fold_views(body), garment_tokens, groups, base)
     return unfold_views(out, views)

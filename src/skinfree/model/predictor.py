@@ -94,7 +94,9 @@ class Predictor:
                 raise SkinfreeError(f"{tmpl.shape[0]} template views but {views} body views")
             t_b = tmpl.unsqueeze(0).expand(bsz, *tmpl.shape)
             tok_b = tok.unsqueeze(0).expand(bsz, *tok.shape).reshape(bsz * views, *tok.shape[1:])
-            pred = net(fold_views(t_b), fold_views(body.to(self.device, torch.float32)), tok_b)
+            body = body.to(self.device, torch.float32)
+            base = None if net.ridge is None else fold_views(net.ridge([template] * bsz, body))
+            pred = net(fold_views(t_b), fold_views(body), tok_b, None, base)
             out[m] = unfold_views(pred, views)
         return out
 

@@ -152,6 +152,9 @@ def load_checkpoint(ckpt_dir: str | os.PathLike, with_optim: bool = True
 
 def load_weights_into(net: nn.Module, tensors: dict[str, torch.Tensor], where: Any) -> None:
     """``net.load_state_dict`` with missing/unexpected/mis-shaped keys as one-line SkinfreeErrors."""
+    ridge = getattr(net, "ridge", None)
+    if ridge is not None:  # its buffers are per garment: make room for the ones saved
+        ridge.prepare(tensors, "ridge.")
     own = net.state_dict()
     missing = [k for k in own if k not in tensors]
     unexpected = [k for k in tensors if k not in own]

@@ -209,6 +209,26 @@ def _set_rng_state(s: dict, device: torch.device) -> None:
         torch.cuda.set_rng_state(s["cuda"], device)
 
 
+@torch.no_grad()
+def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = False) -> dict[str, dict]:
+    """Fit the network's ridge base (``model.base: ridge``) on every frame of ``ds``, per garment; every
+    process fits the same base from the same frames, so data-parallel replicas agree."""
+    groups: dict[str, list[int]] = {}
+    items = [ds[i] for i in range(len(ds))]  # type: ignore[arg-type]
+    for i, it in enumerate(items):
+        groups.setdefault(str(it["template"]), []).append(i)
+    out = {}
+    for g, idx in groups.items():
+        body = torch.stack([items[i][f"body_{modality}"] for i in idx]).float()
+        tgt = torch.stack([items[i][f"target_{modality}"] for i in idx]).float()
+        out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float())  # type: ignore[union-attr]
+        if not quiet:
+            log.info("%s: ridge base for %s from %d frames, %d components, train masked L1 %.5f", modality, g,
+                     out[g]["frames"], out[g]["components"], out[g]["train_mae"])
+    net.ridge.to(next(net.parameters()).device)  # type: ignore[union-attr]
+    return out
+
+
 def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Dataset | None,
                   run_dir: Path, dist: DistInfo, resume: bool = False, quiet: bool = False,
                   on_step: Callable[[int], None] | None = None) -> dict:
@@ -253,6 +273,8 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
             train_ds.prefill(cfg.data.num_workers)
         if val_ds is not None:
             val_ds = CachedModality(val_ds, modality)
+    if net.ridge is not None and not resuming:
+        fit_ridge_base(net, train_ds, modality, quiet or not dist.is_main)
     model = DDP(net, device_ids=[device.index] if device.type == "cuda" else None) if dist.world > 1 else net
     sched = SampleSchedule(len(train_ds), cfg.batch_size, cfg.seed)  # type: ignore[arg-type]
     writer = None

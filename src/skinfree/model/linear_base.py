@@ -1,0 +1,122 @@
+"""A closed-form global base for the transfer networks (``model.base: ridge``; beyond the paper).
+
+The paper's network outputs ``template + decoder(tokens)``: the decoder must build the whole pose
+displacement from 8x8 or 16x16 tokens. Measured on the demo data, a ridge regression from a few principal
+components of the posed-body image to the garment image (both views at once) is far closer to the target
+than the template (held-out dance, through fusion: 7.5 mm against 23.6 mm for the template and 20.9 mm for
+the network after the demo's training). With this base the network outputs ``ridge(body) + decoder(tokens)``
+and learns what the linear map misses; the decoder starts at zero, so an untrained network is the ridge.
+
+The ridge is fitted once per garment, before training, on the training frames:
+``Z = (X - mean_x) B`` with ``B`` the first ``k`` right singular vectors of the centred body images
+``X`` (frames x covered body pixels), then ``W = (Z^T Z + lambda s I)^-1 Z^T (Y - mean_y)`` with ``Y`` the
+target images at the covered garment pixels and ``s`` the mean component variance. Everything lives in
+the images' own encoding ([0, 1] RGB), so it serves positions and normals alike.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import torch
+from torch import nn
+
+from skinfree.errors import SkinfreeError
+
+_FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y")
+
+
+class RidgeBase(nn.Module):
+    """Per-garment ridge maps from body images (B, V, 3, H, W) to garment images (B, V, 3, H, W).
+
+    Buffers ``<garment>__<field>`` (fields: ``x_index`` (Dx,) / ``y_index`` (Dy,) flat indices of the
+    covered body / garment pixels into V*3*H*W, ``mean_x`` (Dx,), ``basis`` (Dx, k), ``weight`` (k, Dy),
+    ``mean_y`` (Dy,)) are saved with the network's weights.
+    """
+
+    def __init__(self, components: int, lam: float) -> None:
+        super().__init__()
+        self.components = int(components)
+        self.lam = float(lam)
+
+    @staticmethod
+    def _key(garment: str, name: str) -> str:
+        if "." in garment or not garment:
+            raise SkinfreeError(f"garment name {garment!r} cannot name a ridge base (no dots, not empty)")
+        return f"{garment}__{name}"
+
+    @property
+    def garments(self) -> list[str]:
+        return sorted({k.rsplit("__", 1)[0] for k, _ in self.named_buffers() if k.endswith("__mean_y")})
+
+    def has(self, garment: str) -> bool:
+        return hasattr(self, self._key(garment, "mean_y"))
+
+    def prepare(self, state: dict[str, torch.Tensor], prefix: str) -> None:
+        """Create empty buffers for the garments a saved state dict holds, so it loads strictly."""
+        for k, v in state.items():
+            if k.startswith(prefix) and k.rsplit("__", 1)[-1] in _FIELDS:
+                name = k[len(prefix):]
+                if not hasattr(self, name):
+                    self.register_buffer(name, torch.empty(v.shape, dtype=v.dtype))
+
+    @torch.no_grad()
+    def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> dict[str, float]:
+        """Fit one garment.
+
+        Args:
+            body: (T, V, 3, H, W) posed-body images of the training frames, encoded.
+            target: (T, V, 3, H, W) their garment images, encoded.
+            mask: (V, 1, H, W) the garment template's silhouette (the body's is where any body image is
+                not zero: body images are rendered through one fixed raster).
+
+        Returns:
+            ``frames``, ``components`` and ``train_mae`` (mean |ridge - target| over the garment pixels, image units).
+        """
+        t = body.shape[0]
+        if t < 2:
+            raise SkinfreeError(f"the ridge base of {garment!r} needs at least 2 training frames, got {t}")
+        xi = torch.nonzero(body.reshape(t, -1).abs().amax(0) > 0).squeeze(1)
+        yi = torch.nonzero((mask > 0.5).expand_as(target[0]).reshape(-1)).squeeze(1)
+        x = body.reshape(t, -1)[:, xi].double()
+        y = target.reshape(t, -1)[:, yi].double()
+        mx, my = x.mean(0), y.mean(0)
+        k = max(1, min(self.components, t - 1, x.shape[1]))
+        _, _, vt = torch.linalg.svd(x - mx, full_matrices=False)
+        basis = vt[:k].T.contiguous()
+        z = (x - mx) @ basis
+        reg = self.lam * float((z * z).sum(0).mean()) + 1e-12
+        w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
+        for name, v in zip(_FIELDS, (xi, yi, mx.float(), basis.float(), w.float(), my.float())):
+            key = self._key(garment, name)
+            if hasattr(self, key):
+                delattr(self, key)
+            self.register_buffer(key, v.to(self.device_of()))
+        train_mae = float((z @ w + my - y).abs().mean())
+        return {"frames": t, "components": k, "train_mae": train_mae}
+
+    def device_of(self) -> torch.device:
+        b = next(iter(self.buffers()), None)
+        return b.device if b is not None else torch.device("cpu")
+
+    def forward(self, names: Iterable[str], body: torch.Tensor) -> torch.Tensor:
+        """(B, V, 3, H, W) base images for body images ``body`` (B, V, 3, H, W) of garments ``names`` (B);
+        zero outside each garment's silhouette."""
+        names = list(names)
+        if len(names) != body.shape[0]:
+            raise SkinfreeError(f"{len(names)} garment names for {body.shape[0]} frames")
+        out = torch.zeros_like(body)
+        flat_in = body.reshape(body.shape[0], -1)
+        flat_out = out.view(body.shape[0], -1)
+        for g in dict.fromkeys(names):
+            if not self.has(g):
+                raise SkinfreeError(f"the network's ridge base was not fitted for garment {g!r} "
+                                    f"(fitted: {', '.join(self.garments) or 'none'})")
+            idx = torch.tensor([i for i, n in enumerate(names) if n == g], device=body.device)
+            p = {f: getattr(self, self._key(g, f)) for f in _FIELDS}
+            x = flat_in[idx][:, p["x_index"]].to(p["basis"].dtype)
+            y = ((x - p["mean_x"]) @ p["basis"]) @ p["weight"] + p["mean_y"]
+            rows = flat_out[idx]
+            rows[:, p["y_index"]] = y.to(out.dtype)
+            flat_out[idx] = rows
+        return out
