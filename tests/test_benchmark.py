@@ -26,7 +26,7 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
     s = run_benchmark(out, _cfg(tiny_dataset_dir), jobs=1, threads=1, progress=False)
     md = (out / "report" / "report.md").read_text()
     labels = ["skinfree (ours)", "LBS + displacement", "3D MLP"]
-    for lab in labels + ["Table 1/2", "Table 4 (right)", "skinfree (ours) [init]"]:
+    for lab in labels + ["Table 1/2", "Table 4 (right)", "skinfree (ours) [init]", "skinfree (ours) [fast]"]:
         assert lab in md, lab
     m = s["metrics"]["tshirt"]
     for lab in labels:
@@ -35,6 +35,11 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
     assert json.loads((run / "config.json").read_text())["data"]["templates"] == ["tshirt"]
     assert json.loads((run / "pos" / "state.json").read_text())["step"] == 3
     assert (out / "models" / "tshirt" / "lbs" / "baseline.json").exists()
+    res = json.loads((out / "results.json").read_text())  # the docs/results/benchmark.json format
+    assert {"ours", "lbs", "mlp3d", "ours[init]", "ours[fast]"} <= set(res["methods"])
+    assert res["methods"]["lbs"]["tshirt"]["rmse_mm"] == m["LBS + displacement"]["rmse_mm"]
+    assert res["methods"]["ours"]["tshirt"]["train_minutes"] > 0
+    assert set(res["methods"]["ours"]["tshirt"]) == {"rmse_mm", "hausdorff_mm", "sted", "inside_pct", "train_minutes"}
 
     cid = "tshirt__s0__armraise_01"
     stamp = {lab: prediction_path(out / "report", lab, cid).stat().st_mtime_ns for lab in labels}

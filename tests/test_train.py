@@ -48,7 +48,7 @@ def test_training_beats_copy_baseline_on_two_garments(tmp_path):
     # The Predictor (template features cached per garment) gives the same images as the network.
     batch = collate([va[i] for i in range(6)])
     out = Predictor(models, saved).predict_batch(batch)["pos"]
-    direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"])
+    direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"])
     assert torch.allclose(out, direct, atol=1e-5)
 
 

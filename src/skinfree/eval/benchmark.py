@@ -9,6 +9,7 @@ trains two models at once. Folder::
     OUT/data/                     the simulated dataset (unless --data names one)
     OUT/models/GARMENT/METHOD/    a training run (ours, network ablations) or a trained baseline
     OUT/report/                   report.md, report.html, metrics.json, predictions/, plots/, images/
+    OUT/results.json              every method's figures per garment (the format of docs/results/benchmark.json)
     OUT/summary.json              settings, seconds per unit, mean metrics per garment and method
 """
 
@@ -340,7 +341,40 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     seconds["evaluate"] = time.perf_counter() - t0
     metrics = summarize(res, all_methods)
     summary = _save_summary(out, cfg, seconds, metrics, total=time.perf_counter() - t_start)
+    write_results(out / "results.json", metrics, methods, seconds, all_methods)
     return summary
+
+
+def write_results(path: Path, metrics: dict, methods: list[BenchMethod], seconds: dict,
+                  all_methods: list | None = None) -> dict:
+    """The benchmark's figures in machine-readable form (copied to ``docs/results/benchmark.json``):
+    ``{"command", "commit", "methods": {NAME: {GARMENT: {rmse_mm, hausdorff_mm, sted, inside_pct,
+    train_minutes}}}}`` with NAME the ``--methods`` names; fusion-ablation rows are ``ours[PRESET]``."""
+    import subprocess
+    import sys
+
+    names = {m.label: m.name for m in methods}
+    for m in all_methods or []:
+        if m.role.startswith("fusion:"):
+            names[m.label] = f"ours[{m.role.split(':', 1)[1]}]"
+    table: dict = {}
+    for g, by_label in metrics.items():
+        for label, d in by_label.items():
+            name = names.get(label, label)
+            row = {k: d[k] for k in ("rmse_mm", "hausdorff_mm", "sted", "inside_pct")}
+            base = name.split("[", 1)[0]
+            secs = seconds.get(f"train {g} {base}")
+            row["train_minutes"] = None if secs is None else round(secs / 60, 2)
+            table.setdefault(name, {})[g] = row
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    doc = {"command": "skinfree " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("skinfree") else None,
+           "commit": commit, "methods": table}
+    atomic_write_json(path, doc)
+    return doc
 
 
 def _save_summary(out: Path, cfg: BenchmarkConfig, seconds: dict, metrics: dict | None,
