@@ -18,6 +18,7 @@ import torch
 MODES = {
     "full (paper)": {},
     "fast": {"mode": "fast"},
+    "fast + linear normals": {"mode": "fast", "normal_weight": 1.0},
     "fast + 50 Adam steps": {"mode": "fast", "refine_steps": 50},
 }
 

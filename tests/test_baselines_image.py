@@ -148,19 +148,20 @@ def test_network_ablation_configs_build():
     from skinfree.model.network import TransferNet
     from skinfree.train.config import make_train_config
 
-    assert set(NETWORK_ABLATIONS) == {"no_body_attn", "resnet_encoder"}
+    assert set(NETWORK_ABLATIONS) == {"no_body_attn", "resnet_encoder", "template_base"}
     with pytest.raises(SkinfreeError, match="unknown network ablation"):
         ablation_overrides("nope")
     cfgs = {n: make_train_config(None, ablation_overrides(n)) for n in NETWORK_ABLATIONS}
     assert cfgs["no_body_attn"].model.refine.body_attention is False
     assert cfgs["resnet_encoder"].model.encoder.arch == "resnet50"
+    assert cfgs["template_base"].model.base == "template" and cfgs["no_body_attn"].model.base == "ridge"
     for cfg in cfgs.values():
         torch.manual_seed(0)
         net = TransferNet(cfg.model, load_pretrained=False).eval()
         s = cfg.model.image_size
         x = torch.rand(2, 3, s, s)
         with torch.no_grad():
-            y = net(x, torch.rand(2, 3, s, s))
+            y = net(x, torch.rand(2, 3, s, s), base=torch.rand(2, 3, s, s) if net.ridge is not None else None)
         assert y.shape == x.shape and torch.isfinite(y).all()
 
 

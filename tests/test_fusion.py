@@ -284,3 +284,17 @@ def test_fast_mode_batched_equals_unbatched_and_reuses_the_body_sdf(setup):
 def test_fast_mode_settings_are_checked(bad):
     with pytest.raises(SkinfreeError):
         FusionConfig(**bad)
+
+
+def test_fast_mode_options_linear_normals_and_adam_refinement(setup):
+    s = setup
+    base = fuse(s["v"], s["f"], s["raster"], s["pos"], s["nrm"], None, None, FusionConfig(mode="fast"), "skirt")
+    both = FusionConfig(mode="fast", normal_weight=1.0, refine_steps=3)
+    res = fuse(s["v"], s["f"], s["raster"], s["pos"], s["nrm"], s["bv"], s["bf"], both, "skirt")
+    assert list(res.stages) == ["init", "linear_normal", "normal", "collision"] and res.ok
+    assert res.diagnostics["linear_normal"]["edges"] > 0 and res.diagnostics["normal"]["steps"] == 3
+    e_base, e = rmse(base.vertices, s["gt"]).mean(), rmse(res.vertices, s["gt"]).mean()
+    print(f"positions only {e_base:.2f} mm, + linear normals + 3 Adam steps {e:.2f} mm")
+    assert e < 1.5 * e_base + 0.5
+    with pytest.raises(SkinfreeError, match="normal images"):
+        fuse(s["v"], s["f"], s["raster"], s["pos"], None, None, None, both, "skirt")

@@ -58,7 +58,7 @@ class Crash(Exception):
 
 def test_kill_and_resume_matches_uninterrupted(tmp_path):
     cfg = tiny("iterations=10", "ckpt_every=4", "val_every=5", "optim.lr=2e-3")
-    tr, va = SyntheticFrames(12, 16, templates=("a", "b")), SyntheticFrames(4, 16, seed=1)
+    tr, va = SyntheticFrames(12, 16, templates=("a", "b")), SyntheticFrames(4, 16, templates=("a", "b"), seed=1)
     ref = train(cfg, tr, va, tmp_path / "ref", modality="both", quiet=True)
 
     def crash(m, step):

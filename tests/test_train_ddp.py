@@ -19,13 +19,13 @@ torch.set_num_threads(1)
 from skinfree.train import make_train_config, train
 from skinfree.train.synthetic import SyntheticFrames
 cfg = make_train_config(None, sys.argv[2:])
-train(cfg, SyntheticFrames(16, 16, templates=("a", "b")), SyntheticFrames(6, 16, seed=1), sys.argv[1],
+train(cfg, SyntheticFrames(16, 16, templates=("a", "b")), SyntheticFrames(6, 16, templates=("a", "b"), seed=1), sys.argv[1],
       modality="pos", quiet=True)
 """
 
 
 def DATA():
-    return SyntheticFrames(16, 16, templates=("a", "b")), SyntheticFrames(6, 16, seed=1)
+    return SyntheticFrames(16, 16, templates=("a", "b")), SyntheticFrames(6, 16, templates=("a", "b"), seed=1)
 
 OVERRIDES = ["model.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2",
              "model.encoder.embed_dim=32", "model.encoder.num_heads=2", "model.refine.num_blocks=1",

@@ -8,8 +8,9 @@ so the ablated model trains and is evaluated exactly like ours:
   cross-attended to.
 - ``resnet_encoder`` (ResNet Encoder): a ResNet-50 (stride-16 features projected to tokens) replaces the
   DINO ViT encoder.
-- ``ridge_base`` (beyond the paper): the decoder's residual is added to a closed-form ridge map from the
-  posed-body image instead of the template image (:mod:`skinfree.model.linear_base`).
+- ``template_base`` (w/o ridge base): the decoder's residual is added to the template image, as in the paper,
+  instead of the CPU config's ridge map of the posed-body image (:mod:`skinfree.model.linear_base`); under a
+  config that already uses the template (``paper``) it equals ours.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from skinfree.errors import SkinfreeError
 NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_body_attn": ["model.refine.body_attention=false"],
     "resnet_encoder": ["model.encoder.arch=resnet50"],
-    "ridge_base": ["model.base=ridge"],
+    "template_base": ["model.base=template"],
 }
 
 
