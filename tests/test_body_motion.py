@@ -5,10 +5,41 @@ import torch
 from skinfree.errors import SkinfreeError
 from skinfree.motion import MotionClip, generate_motion, motion_names, parse_motion_spec
 
+# (vertices, faces) of each body the interface tests run on: anny, and SMPL through smplx on a synthetic
+# model file of SMPL's structure (tests/smpl_testutil.py; the real files are licensed)
+_SIZES = {"anny": (13718, 27420), "smpl": (450, 896)}
 
-def test_body_interface(body):
-    assert body.num_vertices == 13718
-    assert body.faces.shape == (27420, 3) and body.faces.dtype == torch.int64
+
+@pytest.fixture(scope="module", params=sorted(_SIZES))
+def any_body(request, tmp_path_factory):
+    if request.param == "anny":
+        return request.getfixturevalue("body")
+    from smpl_testutil import write_smpl_npz
+
+    from skinfree.body import get_body
+
+    return get_body(f"smpl:{write_smpl_npz(tmp_path_factory.mktemp('smpl'))}")
+
+
+def _kind(body) -> str:
+    return body.name.split(":")[0]
+
+
+def _taller(body) -> np.ndarray:
+    """A shape vector of a visibly taller body."""
+    s = body.default_shape().copy()
+    if _kind(body) == "anny":
+        s[body.shape_names.index("height")] = 0.9
+    else:
+        s[0] = 2.0  # the synthetic SMPL model's beta0 adds 5 cm of height per unit
+    return s
+
+
+def test_body_interface(any_body):
+    body = any_body
+    nv, nf = _SIZES[_kind(body)]
+    assert body.num_vertices == nv
+    assert body.faces.shape == (nf, 3) and body.faces.dtype == torch.int64
     w = body.skinning_weights
     assert w.shape == (body.num_vertices, len(body.bone_names))
     assert torch.allclose(w.sum(1), torch.ones(body.num_vertices), atol=1e-5)
@@ -18,7 +49,8 @@ def test_body_interface(body):
     assert out.bone_transforms.shape == (3, len(body.bone_names), 4, 4)
 
 
-def test_body_root_transform_is_the_global_rigid_motion(body):
+def test_body_root_transform_is_the_global_rigid_motion(any_body):
+    body = any_body
     j = len(body.bone_names)
     poses = torch.zeros(1, j, 3)
     poses[0, 0] = torch.tensor([0.0, 0.0, 0.7])
@@ -30,10 +62,9 @@ def test_body_root_transform_is_the_global_rigid_motion(body):
     assert (rigid - out.vertices[0]).abs().max() < 1e-4
 
 
-def test_body_shape_changes_the_body(body):
-    tall = body.default_shape().copy()
-    tall[body.shape_names.index("height")] = 0.9
-    a, b = body.rest_vertices(), body.rest_vertices(tall)
+def test_body_shape_changes_the_body(any_body):
+    body = any_body
+    a, b = body.rest_vertices(), body.rest_vertices(_taller(body))
     assert (b[:, 2].max() - b[:, 2].min()) > (a[:, 2].max() - a[:, 2].min()) + 0.02
     with pytest.raises(SkinfreeError):
         body.rest_vertices(np.zeros(3))

@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=_version())
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    data = sub.add_parser("data", help="generate, inspect and preview simulated datasets")
+    data = sub.add_parser("data", help="generate, import, inspect and preview datasets")
     dsub = data.add_subparsers(dest="data_command", metavar="SUBCOMMAND", required=True)
     g = dsub.add_parser("generate", help="simulate a dataset (resumable; --jobs, --shard)")
     g.add_argument("--preset", required=True, help="tiny | demo | benchmark | multi")
@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--frame", action="append", type=int, help="frame index (repeatable)")
     pv.add_argument("--num-frames", type=int, default=5, help="evenly spaced frames when --frame is not given")
     pv.set_defaults(func=_cmd_data_preview)
+    from skinfree.data.importers.cli import register as register_import
+
+    register_import(dsub)
 
     from skinfree import cli_ext
 

@@ -1,4 +1,4 @@
-"""Sub-commands of the later pipeline stages: render, train, predict, export, evaluate, demo, benchmark."""
+"""Sub-commands of the later pipeline stages: render, train, predict, export, evaluate, demo, benchmark, view."""
 
 from __future__ import annotations
 
@@ -51,6 +51,10 @@ def resolve_motion(spec: str, dataset, body, num_frames: int, fps: float):
         c = dataset.load_clip(spec)
         return c.motion, c.garment_vertices, c.body_shape, c.template
     rec = motion_record(spec)
+    if body.name != "anny" and not (rec["kind"] == "file" and not is_mocap_source(rec["source"])):
+        # procedural motions and retargeted motion capture are made for anny's skeleton
+        raise SkinfreeError(f"{spec!r} is a motion for anny; this dataset's body is {body.name}: pass one of its "
+                            "clip ids or a motion .npz with its bones")
     if rec["kind"] == "file" and not is_mocap_source(rec["source"]):
         m = MotionClip.load(rec["source"])
         m.check_bones(body.bone_names)
@@ -71,7 +75,7 @@ def _cmd_predict(a: argparse.Namespace) -> int:
 
     set_threads(a.threads)
     gp = GarmentPredictor(a.run, a.data, FusionConfig.preset(a.fusion))
-    body = get_body()
+    body = get_body(gp.dataset.manifest.get("body", "anny"))
     motion, gt, shape, clip_template = resolve_motion(a.motion, gp.dataset, body, a.frames, a.fps)
     template = a.template or clip_template
     if template is None:
@@ -199,3 +203,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     runner.register_cli(sub)
     benchmark.register_cli(sub)
+    from skinfree.viz import viewer  # viser itself is imported only when the viewer starts
+
+    viewer.register_cli(sub)

@@ -2,5 +2,6 @@
 
 from skinfree.body.anny_body import AnnyBody, get_body
 from skinfree.body.base import BodyModel, BodyOutput
+from skinfree.body.smpl_body import SmplBody
 
-__all__ = ["AnnyBody", "BodyModel", "BodyOutput", "get_body"]
+__all__ = ["AnnyBody", "BodyModel", "BodyOutput", "SmplBody", "get_body"]

@@ -106,7 +106,13 @@ def _cached(device: str) -> AnnyBody:
 
 
 def get_body(name: str = "anny", device: str = "cpu") -> BodyModel:
-    """The body model called ``name`` (only ``"anny"`` ships; one instance per process)."""
-    if name != "anny":
-        raise SkinfreeError(f"unknown body model {name!r} (available: anny)")
-    return _cached(str(device))
+    """The body model called ``name``: ``"anny"`` (ships with skinfree), or ``smpl:PATH``, ``smplh:PATH``,
+    ``smplx:PATH`` for the user's own SMPL-family model files (see :mod:`skinfree.body.smpl_body`).
+    One instance per model and process."""
+    if name == "anny":
+        return _cached(str(device))
+    from skinfree.body.smpl_body import get_smpl_body, is_smpl_spec
+
+    if is_smpl_spec(name):
+        return get_smpl_body(name, str(device))
+    raise SkinfreeError(f"unknown body model {name!r} (available: anny, smpl:PATH, smplh:PATH, smplx:PATH)")

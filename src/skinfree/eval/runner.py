@@ -215,7 +215,8 @@ def evaluate(
 
     body = get_body(ds.manifest.get("body", "anny"))
     preds = _Predictors(Path(data))
-    results: dict = {"methods": [m.to_json() for m in methods], "clips": {}}
+    # the dataset is recorded so that `skinfree view REPORT` finds the ground truth and the body
+    results: dict = {"methods": [m.to_json() for m in methods], "clips": {}, "dataset": str(Path(ds.root).resolve())}
     bar = tqdm(total=len(clips) * len(methods), desc="evaluating", unit="clip", disable=not progress,
                dynamic_ncols=True)
     for cid in clips:
@@ -347,6 +348,9 @@ def write_report(results: dict, ds, out: Path, methods: list[Method], images: bo
             rows.append([cid, m.label, *[_fmt(k, row[m.label][k]) for k in METRICS]])
     md += ["## Per clip", "", _md_table(rows), ""]
     htm += ["<h2>Per clip</h2>", _html_table(rows)]
+    md_v, htm_v = _viewer_section(out, list(results["clips"]))
+    md += md_v
+    htm += htm_v
     if images:
         pics = _pictures(results, ds, out, methods, summary)
         md += ["## Pictures", ""] + [f"![{p.stem}]({p.relative_to(out)})" for p in pics]
@@ -358,6 +362,29 @@ def write_report(results: dict, ds, out: Path, methods: list[Method], images: bo
     atomic_write_text(out / "report.html", f"<!doctype html><meta charset=utf-8><title>skinfree evaluation</title>"
                                           f"{style}{''.join(htm)}\n")
     return out / "report.md"
+
+
+def _viewer_section(out: Path, clips: list[str]) -> tuple[list[str], list[str]]:
+    """Markdown and HTML telling how to look at each clip in 3D with ``skinfree view`` (a local server streams
+    the meshes, so the page cannot live inside this static report; the link works while it runs)."""
+    import shlex
+
+    from skinfree.viz.viewer import DEFAULT_HOST, DEFAULT_PORT
+
+    cmds = [f"skinfree view {shlex.quote(str(out))} --clip {shlex.quote(c)}" for c in clips]
+    url = f"http://{DEFAULT_HOST}:{DEFAULT_PORT}/"
+    text = ("Turn the garments around and scrub through time: ground truth, ours and the clip's best other method "
+            "side by side, coloured by per-vertex error (mm). Run one of these commands ({install}; add {compare} "
+            "for other methods), then open {url} (Ctrl-C stops it).")
+    md = ["## Interactive 3D viewer", "",
+          text.format(install="needs `pip install 'skinfree[viewer]'`", compare="`--compare LABEL`", url=url), "",
+          "```bash", *cmds, "```", ""]
+    htm = ["<h2>Interactive 3D viewer</h2>",
+           "<p>" + html.escape(text).format(install="needs <code>pip install 'skinfree[viewer]'</code>",
+                                            compare="<code>--compare LABEL</code>",
+                                            url=f'<a href="{url}">{url}</a>') + "</p>",
+           "<pre>" + "\n".join(html.escape(c) for c in cmds) + "</pre>"]
+    return md, htm
 
 
 def _pictures(results: dict, ds, out: Path, methods: list[Method], summary: dict) -> list[Path]:
@@ -395,7 +422,7 @@ def _side_by_side(results: dict, ds, out: Path, methods: list[Method]) -> list[P
 
     ours = next((m for m in methods if m.role == "ours"), None)
     others = [m for m in methods if m.kind == "baseline"]
-    body = get_body()
+    body = get_body(ds.manifest.get("body", "anny"))
     pics = []
     for cid, row in results["clips"].items():
         shown = [m for m in [ours] if m is not None]

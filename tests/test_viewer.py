@@ -1,0 +1,310 @@
+"""``skinfree view``: the viser scene, a real headless Chromium rendering it, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from skinfree.errors import SkinfreeError
+from skinfree.viz.sequence import GarmentSequence
+from skinfree.viz.viewer import ERROR_BINS, build_viewer, resolve_inputs
+
+REPO = Path(__file__).resolve().parent.parent
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+T = 4
+
+
+def _sequences() -> tuple[GarmentSequence, GarmentSequence]:
+    """A small 'garment' (icosphere, 162 vertices) over T frames with ground truth and a box 'body'; and a
+    compare sequence further from the truth."""
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.2)
+    v = np.stack([m.vertices + [0.0, 0.0, 1.2 + 0.03 * t] for t in range(T)]).astype(np.float32)
+    gt = v + np.random.default_rng(0).normal(0.0, 0.004, v.shape).astype(np.float32)
+    box = trimesh.creation.box(extents=(0.3, 0.2, 0.9))
+    bv = np.stack([box.vertices + [0.0, 0.0, 0.75 + 0.03 * t] for t in range(T)]).astype(np.float32)
+    ours = GarmentSequence(v, m.faces, 30.0, gt, bv, box.faces, name="ours")
+    other = GarmentSequence(gt + (gt - gt.mean(1, keepdims=True)) * 0.08, m.faces, 30.0, gt, name="baseline")
+    return ours, other
+
+
+def _listening_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    return s
+
+
+def _one_line(e: pytest.ExceptionInfo) -> str:
+    msg = str(e.value)
+    assert msg and "\n" not in msg, msg
+    return msg
+
+
+def _screenshot(url: str, timeout: float = 60.0) -> np.ndarray:
+    """(H, W, 3) uint8 screenshot of ``url`` in headless Chromium (software WebGL), taken once the 3D view
+    shows saturated (garment / error) colours or at ``timeout``."""
+    from PIL import Image
+    from selenium import webdriver
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    opts = Options()
+    opts.binary_location = CHROMIUM
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1200,800",
+                "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
+                "--no-first-run", "--disable-extensions"):
+        opts.add_argument(arg)
+    driver = webdriver.Chrome(options=opts, service=Service(CHROMEDRIVER))
+    try:
+        driver.set_page_load_timeout(timeout)
+        driver.get(url)
+        WebDriverWait(driver, timeout).until(lambda d: d.find_elements(By.TAG_NAME, "canvas"))
+        end = time.monotonic() + timeout
+        while True:
+            img = np.asarray(Image.open(io.BytesIO(driver.get_screenshot_as_png())).convert("RGB"))
+            if _saturated_fraction(_scene_region(img)) > 0.01 or time.monotonic() > end:
+                return img
+            time.sleep(0.5)
+    finally:
+        driver.quit()
+
+
+def _scene_region(img: np.ndarray) -> np.ndarray:
+    """The middle of the page, where the meshes are: left of viser's control panel, below its notices."""
+    h, w = img.shape[:2]
+    return img[int(0.25 * h) : int(0.85 * h), int(0.3 * w) : int(0.68 * w)]
+
+
+def _saturated_fraction(img: np.ndarray) -> float:
+    """Fraction of strongly coloured pixels (the blue garment, the error colours); white, greys and text
+    are not."""
+    rgb = img.astype(np.int16)
+    return float(np.mean(rgb.max(-1) - rgb.min(-1) > 80))
+
+
+def test_viewer_scene_and_headless_chromium():
+    if not (os.path.exists(CHROMIUM) and os.path.exists(CHROMEDRIVER)):
+        why = "needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver)"
+        if os.environ.get("CI"):  # .ci/run installs them: in CI this test runs, never skips
+            pytest.fail(why)
+        pytest.skip(why)
+    ours, other = _sequences()
+    viewer = build_viewer(ours, [other], port=0)
+    try:
+        assert viewer.port > 0 and viewer.url.startswith("http://127.0.0.1:")
+        levels = [f"/{c}/error/level_{k:02d}" for c in ("prediction", "compare_1") for k in range(ERROR_BINS)]
+        expected = {"/ground_truth/garment", "/ground_truth/body", "/prediction/garment", "/prediction/body",
+                    "/compare_1/garment", "/compare_1/body", *levels}
+        assert set(viewer.mesh_names) == expected
+        nodes = viewer.server.scene._handle_from_node_name  # what the server really holds
+        assert expected <= set(nodes)
+        assert [c.label for c in viewer.columns] == ["ground truth", "ours", "baseline"]
+        assert viewer.vmax_mm is not None and viewer.vmax_mm >= float(viewer.columns[2].errors_mm.max())
+
+        viewer.set_frame(T - 1)
+        assert np.allclose(nodes["/ground_truth/garment"].vertices, ours.gt_vertices[T - 1])
+        assert np.allclose(nodes["/prediction/body"].vertices, ours.body_vertices[T - 1])
+        # the compare sequence has no body of its own: it is shown with ours
+        assert np.allclose(nodes["/compare_1/body"].vertices, ours.body_vertices[T - 1])
+        # the error levels of a frame together hold every face, each on vertices of that frame
+        shown = [nodes[n] for n in levels[:ERROR_BINS] if nodes[n].visible]
+        assert sum(len(h.faces) for h in shown) == len(ours.faces)
+        assert all(np.isin(h.vertices, ours.vertices[T - 1]).all() for h in shown)
+        viewer._gui["error"].value = False  # plain colours: the uncoloured garment, at the current frame
+        assert nodes["/prediction/garment"].visible and not nodes["/prediction/error"].visible
+        assert np.allclose(nodes["/prediction/garment"].vertices, ours.vertices[T - 1])
+        viewer._gui["error"].value = True
+        viewer._gui["body"].value = False
+        assert not nodes["/ground_truth/body"].visible
+        viewer._gui["body"].value = True
+        viewer.play()
+        time.sleep(0.3)
+        viewer.pause()
+        assert viewer.frame in range(T)
+        viewer.set_frame(0)
+
+        img = _screenshot(viewer.url)
+        region = _scene_region(img)
+        assert img.std() > 10 and len(np.unique(img.reshape(-1, 3), axis=0)) > 50, "blank page"
+        assert _saturated_fraction(region) > 0.01, "the 3D view shows no garment"
+    finally:
+        viewer.close()
+
+
+def test_a_lone_prediction_has_no_error_colours():
+    ours, _ = _sequences()
+    alone = GarmentSequence(ours.vertices, ours.faces, 30.0, name="alone")
+    viewer = build_viewer(alone, port=0)
+    try:
+        assert viewer.mesh_names == ["/prediction/garment"] and viewer.vmax_mm is None
+        viewer.set_frame(T - 1)
+        assert np.allclose(viewer.server.scene._handle_from_node_name["/prediction/garment"].vertices,
+                           ours.vertices[T - 1])
+        with pytest.raises(SkinfreeError, match="outside"):
+            viewer.set_frame(T)
+    finally:
+        viewer.close()
+    viewer.close()  # idempotent
+
+
+def test_port_in_use_is_one_line_error():
+    ours, _ = _sequences()
+    s = _listening_socket()
+    try:
+        with pytest.raises(SkinfreeError) as e:
+            build_viewer(ours, port=s.getsockname()[1])
+        assert "in use" in _one_line(e) and "--port" in str(e.value)
+    finally:
+        s.close()
+
+
+def test_mismatched_sequences_are_one_line_errors():
+    ours, other = _sequences()
+    fewer = GarmentSequence(ours.vertices[:, :100], ours.faces[np.all(ours.faces < 100, axis=1)], 30.0, name="small")
+    with pytest.raises(SkinfreeError) as e:
+        build_viewer(ours, [fewer], port=0)
+    assert "100 garment vertices" in _one_line(e)
+    short = GarmentSequence(other.vertices[:2], other.faces, 30.0, name="short")
+    with pytest.raises(SkinfreeError) as e:
+        build_viewer(ours, [short], port=0)
+    assert "2 frames" in _one_line(e)
+    moved = GarmentSequence(other.vertices, other.faces, 30.0, other.gt_vertices + 0.05, name="moved")
+    with pytest.raises(SkinfreeError) as e:
+        build_viewer(ours, [moved], port=0)
+    assert "different ground truths" in _one_line(e)
+
+
+def test_inputs_a_user_points_at(tmp_path):
+    ours, other = _sequences()
+    pred = tmp_path / "pred"
+    a = ours.save(pred / "a.npz")
+    seq, comp = resolve_inputs(pred)  # a predict --out folder holding one sequence
+    assert seq.name == "ours" and comp == []
+    other.save(pred / "b.npz")
+    with pytest.raises(SkinfreeError, match="pick one with --clip") as e:
+        resolve_inputs(pred)
+    _one_line(e)
+    seq, comp = resolve_inputs(pred, [str(pred / "b.npz")], clip="a")
+    assert seq.name == "ours" and [c.name for c in comp] == ["baseline"]
+    for bad, why in ((tmp_path / "nope.npz", "does not exist"), (tmp_path / "x.txt", "not a sequence file")):
+        if bad.suffix == ".txt":
+            bad.write_text("hello")
+        with pytest.raises(SkinfreeError, match=why) as e:
+            resolve_inputs(bad)
+        _one_line(e)
+    np.savez(tmp_path / "other.npz", vertices=np.zeros((2, 3, 3)))
+    with pytest.raises(SkinfreeError, match="not a skinfree sequence") as e:
+        resolve_inputs(a, [str(tmp_path / "other.npz")])
+    _one_line(e)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "dataset.json").write_text("{}")
+    (run / "config.json").write_text("{}")
+    with pytest.raises(SkinfreeError, match="is a training run: predict a sequence first"):
+        resolve_inputs(run)
+
+
+def test_evaluation_folder(tmp_path, monkeypatch):
+    """An evaluation (metrics.json + cached predictions): ground truth and body from the dataset clip, ours
+    beside the clip's best baseline; a demo folder holding it in report/ and one cached prediction work too."""
+    from skinfree.eval.runner import prediction_path
+    from skinfree.viz import viewer as viewer_mod
+
+    ours, other = _sequences()
+    clip = GarmentSequence(ours.gt_vertices, ours.faces, 30.0, None, ours.body_vertices, ours.body_faces, name="c1")
+    monkeypatch.setattr(viewer_mod, "clip_sequence", lambda data, cid: clip)
+    data = tmp_path / "demo" / "data"
+    data.mkdir(parents=True)
+    (data / "manifest.json").write_text("{}")
+    report = tmp_path / "demo" / "report"
+    for label, v in (("skinfree (ours)", ours.vertices), ("lbs", other.vertices), ("mlp", other.vertices * 1.1)):
+        path = prediction_path(report, label, "c1")
+        path.parent.mkdir(parents=True)
+        np.savez(path, vertices=v)
+    methods = [{"label": "skinfree (ours)", "kind": "ours", "role": "ours", "path": str(tmp_path / "nope")},
+               {"label": "lbs", "kind": "baseline", "role": "lbs", "path": "x"},
+               {"label": "mlp", "kind": "baseline", "role": "mlp3d", "path": "y"}]
+    clips = {"c1": {"template": "t", "skinfree (ours)": {"rmse_mm": 5.0}, "lbs": {"rmse_mm": 9.0},
+                    "mlp": {"rmse_mm": 20.0}}}
+    (report / "metrics.json").write_text(json.dumps({"methods": methods, "clips": clips}))
+
+    seq, comp = resolve_inputs(tmp_path / "demo")  # demo layout: report/ and data/ side by side
+    assert seq.name == "skinfree (ours)" and [c.name for c in comp] == ["lbs"]
+    assert np.allclose(seq.gt_vertices, ours.gt_vertices) and seq.has_body
+    seq, comp = resolve_inputs(report, ["mlp", "lbs"], clip="c1")
+    assert [c.name for c in comp] == ["mlp", "lbs"]
+    seq, comp = resolve_inputs(report / "predictions" / "lbs" / "c1.npz")
+    assert seq.name == "lbs" and [c.name for c in comp] == ["skinfree (ours)"]
+    for kw, why in (({"clip": "c9"}, "no clip 'c9'"), ({"method": "gcn"}, "no method 'gcn'"),
+                    ({"compare": ["gcn"]}, "neither a file nor a method")):
+        compare = kw.pop("compare", ())
+        with pytest.raises(SkinfreeError, match=why) as e:
+            resolve_inputs(report, compare, **kw)
+        _one_line(e)
+    moved = data.rename(tmp_path / "elsewhere")
+    with pytest.raises(SkinfreeError, match="--data DATASET"):
+        resolve_inputs(report)
+    assert resolve_inputs(report, data=moved)[0].has_gt
+    (report / "metrics.json").write_text(json.dumps({"methods": methods, "clips": clips, "dataset": str(moved)}))
+    assert resolve_inputs(report)[0].has_gt  # as skinfree evaluate records it
+
+
+def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
+    from skinfree.cli import main
+
+    ours, other = _sequences()
+    a = ours.save(tmp_path / "a.npz")
+    b = GarmentSequence(other.vertices[:2], other.faces, 30.0, name="short").save(tmp_path / "b.npz")
+    s = _listening_socket()
+    try:
+        busy = str(s.getsockname()[1])
+        for args, why in (([str(tmp_path / "none.npz")], "does not exist"),
+                          ([str(a), "--compare", str(b)], "2 frames"),
+                          ([str(a), "--port", busy], "in use")):
+            capsys.readouterr()
+            assert main(["view", *args]) == 2
+            err = capsys.readouterr().err
+            assert err.startswith("error: ") and err.count("\n") == 1 and why in err, err
+    finally:
+        s.close()
+
+
+def test_cli_serves_until_ctrl_c(tmp_path):
+    a = _sequences()[0].save(tmp_path / "a.npz")
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "skinfree.cli", "view"]
+    p = subprocess.Popen(cmd + [str(a), "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=env)
+    try:
+        import select
+
+        ready, _, _ = select.select([p.stdout], [], [], 120.0)  # never hang the suite on a stuck server
+        assert ready, "skinfree view printed no address within 120 s"
+        line = p.stdout.readline()
+        assert line.startswith("viewer: http://127.0.0.1:"), (line, p.stderr.read() if p.poll() is not None else "")
+        url = line.split()[1]
+        with urllib.request.urlopen(url, timeout=30) as r:
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+    assert "viewer stopped" in out and "Traceback" not in err, (out, err)
