@@ -84,8 +84,8 @@ def main() -> int:
     a = ap.parse_args()
 
     from skinfree.body import get_body
-    from skinfree.data.generate import clip_motion, motion_record
     from skinfree.data.dataset import GarmentDataset
+    from skinfree.data.generate import clip_motion, collision_faces, motion_record
     from skinfree.errors import SkinfreeError
     from skinfree.render.normalize import to_body_frame
     from skinfree.sim.cloth import SimConfig, simulate
@@ -118,7 +118,8 @@ def main() -> int:
     simulate(tpl, bv[:2], bf, motion.fps, SimConfig(**{**ds.manifest["sim"], "settle_frames": 0}))
     t0 = time.perf_counter()
     try:
-        simulate(tpl, bv, bf, motion.fps, cfg, root_translation=motion.root_translation[: a.frames])
+        simulate(tpl, bv, bf, motion.fps, cfg, root_translation=motion.root_translation[: a.frames],
+                 collision_faces=collision_faces(body, cfg))
     except SkinfreeError as e:
         print(f"error: the simulation failed, no ratio: {e}", file=sys.stderr)
         return 2

@@ -55,6 +55,9 @@ def test_simulation_failure_is_detected_and_never_written(tiny_dataset, tmp_path
     # an absurd stretch limit makes the normal settle count as an explosion
     with pytest.raises(SimulationFailed, match="exploded"):
         simulate(tpl, rest, body.faces.numpy(), 30.0, SimConfig(settle_frames=1, substeps=2, max_stretch=1.0001))
+    # the speed limit is live too (the state's zero-copy view once aliased the previous frame: speed was 0)
+    with pytest.raises(SimulationFailed, match=r"max speed \d"):
+        simulate(tpl, rest, body.faces.numpy(), 30.0, SimConfig(settle_frames=1, substeps=2, max_speed=1e-9))
     # through the dataset: the clip is marked failed, no data file appears
     import shutil
 

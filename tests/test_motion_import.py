@@ -103,13 +103,20 @@ def test_cmu_clip_retargets_within_aim(body, name):
     clip, rep = _import(name, body, end=2.0)
     assert clip.bone_names == body.bone_names
     assert clip.num_frames == 15 + 61  # 0.5 s ramp + 0..2 s at 30 fps
-    assert rep.median_deg <= 5.0 and rep.p95_deg <= 15.0, rep.format_bones()
+    # the retargeting itself within aim; the arm-clearance turn on top is bounded and opens its gap
+    _, literal = _import(name, body, end=2.0, arm_clearance=0)
+    assert literal.median_deg <= 5.0 and literal.p95_deg <= 15.0, literal.format_bones()
+    assert rep.median_deg <= 5.0 and max(rep.clearance.max_turn_deg.values()) <= 40.0
+    assert min(rep.clearance.gap_after_mm.values()) >= 15.0, rep.clearance
     assert rep.format() == f"retarget error: median {rep.median_deg:.1f} deg, p95 {rep.p95_deg:.1f} deg"
     # the required bones are all measured, the limbs by their literal source directions
     for b in ("root", "upperleg01.L", "lowerleg01.R", "upperarm01.L", "lowerarm01.R", "spine03"):
         assert b in rep.per_bone
-    for b in ("upperleg01.L", "lowerleg01.L", "upperarm01.R", "lowerarm01.R"):
+    for b in ("upperleg01.L", "lowerleg01.L"):
         assert rep.raw_per_bone[b][1] <= 1.0
+    # arms too, without the arm-clearance turn
+    for b in ("upperarm01.R", "lowerarm01.R", "upperarm01.L"):
+        assert literal.raw_per_bone[b][1] <= 1.0
     # knees bend as anny's knees do: a hinge about +x on lowerleg01.* (hip flexion is about -x)
     for side in "LR":
         knee = clip.poses[rep.ramp_frames:, body.bone_names.index(f"lowerleg01.{side}")]
@@ -142,8 +149,8 @@ def test_fps_resampling_frame_count(body, fps, ramp, frames):
 
 
 def test_resampling_interpolates_between_source_frames(body):
-    a, _ = _import("131_01_walk", body, fps=30, start=1.0, end=2.0, ramp_s=0)
-    b, _ = _import("131_01_walk", body, fps=60, start=1.0, end=2.0, ramp_s=0)
+    a, _ = _import("131_01_walk", body, fps=30, start=1.0, end=2.0, ramp_s=0, arm_clearance=0)
+    b, _ = _import("131_01_walk", body, fps=60, start=1.0, end=2.0, ramp_s=0, arm_clearance=0)
     np.testing.assert_allclose(b.poses[::2], a.poses, atol=2e-3)  # same instants, same pose
     np.testing.assert_allclose(b.root_translation[::2], a.root_translation, atol=1e-4)
     mid = Rotation.from_rotvec(b.poses[1::2][:5].reshape(-1, 3)).as_matrix()
@@ -351,3 +358,40 @@ def test_predict_resolve_motion_accepts_mocap(body):
     assert w.num_frames == 15 + 61
     m2, *_ = resolve_motion("walk_01", None, body, 20, 30.0)  # generators still work
     assert m2.num_frames == 20
+
+
+# ---------------------------------------------------------------- ramp continuity, arm clearance
+
+def _body_speed(body, clip, lo, hi):
+    """(hi-lo-1,) largest vertex speed, m/s, between consecutive frames lo..hi in the root's travelling frame."""
+    out = body.forward(torch.as_tensor(clip.poses[lo:hi]), torch.as_tensor(clip.root_translation[lo:hi]))
+    v = out.vertices.numpy() - np.pad(clip.root_translation[lo:hi, None, :2], ((0, 0), (0, 0), (0, 1)))
+    return np.linalg.norm(np.diff(v, axis=0), axis=-1).max(1) * clip.fps
+
+
+def test_ramp_runs_on_into_the_window_without_a_jump_in_speed(body):
+    """The ramp plays the source's own lead-in faded in from rest: the limbs and the root reach the window
+    at the speed they have in it (a blend to the window's first pose arrived at rest, then jumped from
+    0.2 to 2.6 m/s of leg swing in one frame of this walk, and a 1 m/s root start in one frame)."""
+    clip, rep = _import("131_01_walk", body, start=4.5, end=5.5, ramp_s=0.5, arm_clearance=0)
+    n = rep.ramp_frames
+    sp = _body_speed(body, clip, n - 4, n + 4)
+    assert sp.max() / sp.min() < 2.0, sp  # measured 0.22 -> 2.59 m/s at the join before
+    v = np.linalg.norm(np.diff(clip.root_translation[:, :2], axis=0), axis=1) * clip.fps
+    assert v[0] < 0.1 and abs(v[n] - v[n - 1]) < 0.15, v[n - 3 : n + 3]  # starts at rest, no step into walking
+    acc = np.abs(np.diff(v[:n])) * clip.fps
+    assert acc.max() < 6.0  # m/s^2 (the one-frame start was 30)
+
+
+def test_arm_clearance_opens_a_gap_between_forearm_and_hip(body):
+    """On anny, CMU 131's left forearm lies 1 mm from the hip while walking; the clearance step turns the
+    upper arm until the gap is open, leaving frame 0 at rest and the legs untouched."""
+    raw, _ = _import("131_01_walk", body, start=4.5, end=6.0, ramp_s=0.5, arm_clearance=0)
+    clip, rep = _import("131_01_walk", body, start=4.5, end=6.0, ramp_s=0.5, arm_clearance=0.02)
+    c = rep.clearance
+    assert c.gap_before_mm["L"] < 5.0 and c.gap_after_mm["L"] > 15.0, c
+    assert 0 < c.max_turn_deg["L"] <= 40.0 and c.frames_changed["L"] > 0
+    assert not clip.poses[0].any()
+    legs = [body.bone_names.index(b) for b in ("upperleg01.L", "lowerleg01.R", "root")]
+    np.testing.assert_array_equal(clip.poses[:, legs], raw.poses[:, legs])
+    assert rep.median_deg <= 5.0 and rep.p95_deg <= 20.0, rep.format_bones(5)

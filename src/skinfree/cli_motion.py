@@ -45,6 +45,8 @@ def _cmd_import(a: argparse.Namespace) -> int:
           f"{clip.num_frames / clip.fps:.2f} s, map {report.map_name}")
     if a.bones:
         print(report.format_bones())
+    if (line := report.format_clearance()) is not None:
+        print(line)
     print(report.format())
     return 0
 

@@ -87,3 +87,17 @@ class BodyModel(ABC):
             return self.bone_names.index(name)
         except ValueError:
             raise KeyError(f"body {self.name!r} has no bone {name!r}") from None
+
+    # name parts of hand bones across rigs (anny: wrist.L, metacarpal1.L, finger2-3.L; SMPL: left_wrist,
+    # left_hand, left_index1 ...)
+    HAND_BONE_PARTS = ("wrist", "hand", "metacarpal", "finger", "thumb", "index", "middle", "ring", "pinky")
+
+    def hand_faces(self) -> np.ndarray:
+        """(F,) bool: triangles whose three vertices are skinned mostly to hand bones (wrist and below).
+
+        The cloth simulator leaves these out of collisions: fingers swinging through a skirt or a hem
+        caught the cloth between them and tore it (stretch 3x within two frames of a CMU walk)."""
+        hand = np.array([any(k in b.lower() for k in self.HAND_BONE_PARTS) for b in self.bone_names])
+        dominant = self.skinning_weights.argmax(1).cpu().numpy()
+        return hand[dominant][self.faces.cpu().numpy()].all(1)
+

@@ -278,7 +278,7 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
     cfg = SimConfig(**ds.manifest["sim"])
     try:
         res = simulate(tpl, bo.vertices.numpy(), body.faces.numpy(), motion.fps, cfg, on_frame=on_frame, name=cid,
-                       root_translation=motion.root_translation)
+                       root_translation=motion.root_translation, collision_faces=collision_faces(body, cfg))
     except SimulationFailed as e:
         atomic_write_json(ds.failed_path(cid), {"clip": cid, "error": str(e)})
         return {"clip": cid, "status": "failed", "frames": 0, "seconds": 0.0, "error": str(e)}
@@ -295,6 +295,13 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
     )
     ds.failed_path(cid).unlink(missing_ok=True)
     return {"clip": cid, "status": "done", "frames": motion.num_frames, "seconds": res.seconds}
+
+
+def collision_faces(body, cfg) -> np.ndarray:
+    """(F', 3) the body triangles the cloth collides with under ``cfg`` (a :class:`SimConfig`): all of them,
+    or all but the hands' (``collide_hands`` off)."""
+    faces = body.faces.numpy()
+    return faces if cfg.collide_hands else faces[~body.hand_faces()]
 
 
 def refit_template(tpl: GarmentTemplate, body, shape: np.ndarray) -> GarmentTemplate:

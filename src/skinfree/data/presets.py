@@ -93,9 +93,10 @@ def _preset(name: str) -> Preset:
             # 6 procedural kinds x 2 seeds + 2 windows of CMU 01_01 = 14 training clips per garment
             _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0, 1])
             + [_window("01_01_jumps", 4.0, n), _window("01_01_jumps", 10.5, n)],  # crouches and jumps
-            # held out: CMU subject 131 (no training clip comes from it), a whole kind (jump) and amplitudes
+            # held out: CMU subject 131 (no training clip comes from it; its walk window ends before the stylised
+            # stop at 6 s, whose 85 degree knee lift tore the skirt and dress), a whole kind (jump) and amplitudes
             # 1.35x the seeded ones (training amplitudes span 0.78-1.16x)
-            [_window("131_01_walk", 4.5, n), _window("131_03_hop", 3.0, n), "jump_07", "dance_07_a135",
+            [_window("131_01_walk", 4.0, n), _window("131_03_hop", 3.0, n), "jump_07", "dance_07_a135",
              "armraise_07_a135"],
             num_frames=n,
             settle_frames=15,

@@ -102,6 +102,7 @@ def import_motion(
     start: float | None = None,
     end: float | None = None,
     ramp_s: float = 0.5,
+    arm_clearance: float = 0.02,
     name: str | None = None,
 ) -> tuple[MotionClip, RetargetReport]:
     """Import a motion-capture clip retargeted onto anny.
@@ -126,7 +127,8 @@ def import_motion(
     body = _body_for(bone_names_or_body)
     src = load_source(path)
     jm = joint_map_for(src, map_path)
-    clip, report = retarget(src, body, jm, fps=fps, start=start, end=end, ramp_s=ramp_s, name=name)
+    clip, report = retarget(src, body, jm, fps=fps, start=start, end=end, ramp_s=ramp_s, name=name,
+                             arm_clearance=arm_clearance)
     for w in report.warnings:
         warnings.warn(w, MotionImportWarning, stacklevel=2)
     return clip, report
@@ -196,6 +198,8 @@ def motion_info(spec: str | os.PathLike) -> list[str]:
         if np.isfinite(report.raw_median_deg):
             lines.append(f"bone directions taken literally (trunk, collars, feet keep anny's rest placement): "
                          f"median {report.raw_median_deg:.1f} deg, p95 {report.raw_p95_deg:.1f} deg")
+        if (line := report.format_clearance()) is not None:
+            lines.append(line)
         lines.append(report.format())
     else:
         lines.append("source: not an imported clip (no retarget report)")

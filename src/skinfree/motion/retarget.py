@@ -168,15 +168,20 @@ def resample(
         raise SkinfreeError(f"the window {s:g} to {e:g} s of {src.name} is empty")
     # a sample within 1% of a frame of the end still counts (CMU's 0.0333332 s is not quite 1/30)
     n = int(np.floor((e - s) * fps + 0.01)) + 1
-    u = (s + np.arange(n) / fps) * src.fps  # fractional source frame
-    u = np.clip(u, 0, src.num_frames - 1)
+    rot, tr = _sample_at(src, s + np.arange(n) / fps)
+    return rot, tr, s, e
+
+
+def _sample_at(src: SourceMotion, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations (T, J, 3, 3) and translations (T, J, 3) at ``times`` seconds (clamped to the clip)."""
+    u = np.clip(np.asarray(times, np.float64) * src.fps, 0, src.num_frames - 1)  # fractional source frame
     i0 = np.floor(u).astype(int)
     i1 = np.minimum(i0 + 1, src.num_frames - 1)
     w = u - i0
     q = _mats_to_quats(src.local_rotations)
     rot = _quats_to_mats(_slerp(q[i0], q[i1], np.broadcast_to(w[:, None], q[i0].shape[:2])))
     tr = src.local_translations[i0] * (1 - w)[:, None, None] + src.local_translations[i1] * w[:, None, None]
-    return rot, tr, s, e
+    return rot, tr
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -316,6 +321,7 @@ class RetargetReport:
             source direction, including, for bones kept at rest (``JointMap.keep_rest``), the constant
             difference in how the two skeletons place those joints.
         rest_offset_deg: {anny bone: degrees} that constant rest-direction difference of the bones kept at rest.
+        clearance: the :class:`~skinfree.motion.clearance.ArmClearance` of the arm-lift step, if it ran.
 
     For bones whose rest offset turns anny's rest bone onto the source's, the angle compares the source's FK
     bone direction with anny's posed one. For bones kept at rest (root, trunk, collars), the source direction
@@ -337,10 +343,20 @@ class RetargetReport:
     raw_p95_deg: float = float("nan")
     raw_per_bone: dict[str, tuple[float, float]] = field(default_factory=dict)
     rest_offset_deg: dict[str, float] = field(default_factory=dict)
+    clearance: object | None = None  # skinfree.motion.clearance.ArmClearance, when arms were cleared
 
     def format(self) -> str:
         """``retarget error: median X.X deg, p95 Y.Y deg`` (one line)."""
         return f"retarget error: median {self.median_deg:.1f} deg, p95 {self.p95_deg:.1f} deg"
+
+    def format_clearance(self) -> str | None:
+        """``arm clearance: L turned up to X deg on N frames (gap A -> B mm), R ...``, or None."""
+        c = self.clearance
+        if c is None or not c.gap_before_mm:
+            return None
+        parts = [f"{s} turned up to {c.max_turn_deg[s]:.1f} deg on {c.frames_changed[s]} frames "
+                 f"(gap {c.gap_before_mm[s]:.1f} -> {c.gap_after_mm[s]:.1f} mm)" for s in sorted(c.gap_before_mm)]
+        return "arm clearance: " + ", ".join(parts)
 
     def format_bones(self, worst: int | None = None) -> str:
         """Per-bone lines, worst p95 first, with the literal (raw) angle where it differs."""
@@ -471,6 +487,7 @@ def retarget(
     end: float | None = None,
     ramp_s: float = 0.5,
     name: str | None = None,
+    arm_clearance: float = 0.02,
 ) -> tuple[MotionClip, RetargetReport]:
     """Retarget ``src`` onto anny.
 
@@ -483,6 +500,8 @@ def retarget(
         ramp_s: seconds of blend from anny's rest pose prepended before the window (frame 0 is exactly the
             rest pose); 0 for none.
         name: clip name (default: the source's).
+        arm_clearance: metres of gap kept between forearms/hands and the trunk by lifting the upper arm
+            sideways where needed (:mod:`skinfree.motion.clearance`); 0 leaves the arms as retargeted.
 
     Returns the clip (poses (T, 104, 3) local-ref axis-angle, root translation (T, 3) metres, T = ramp frames +
     window frames) and the measured :class:`RetargetReport`.
@@ -599,17 +618,24 @@ def retarget(
         raise SkinfreeError(
             f"the window {t0:g} to {t1:g} s of {what} ({t1 - t0:.2f} s) is shorter than the {ramp_s:g} s ramp"
         )
+    # the ramp plays the source's own lead-in to the window, faded in from rest, so poses and root velocity
+    # run on smoothly into it (blending to the window's first pose arrived at rest, then jumped to a leg
+    # swing of 2.6 m/s in one frame, and the cloth tore)
+    lead_t = np.clip(t0 + (np.arange(n_ramp) - n_ramp) / fps, 0.0, None)
+    lead_rot, lead_tr = _sample_at(src, lead_t)
+    rot, tr = np.concatenate([lead_rot, rot]), np.concatenate([lead_tr, tr])
+    n_all = n_ramp + n_win
     g, x = forward_kinematics(src.parents, rot, tr)
     # face -y at the window's first frame: the ramp from rest then blends a posture, not a turn of the whole
     # body (a 90 degree spin within the ramp left the cloth behind, inside the body)
-    fwd = g[0, root_j] @ np.array([0.0, -1.0, 0.0])
+    fwd = g[n_ramp, root_j] @ np.array([0.0, -1.0, 0.0])
     if np.hypot(fwd[0], fwd[1]) > 1e-6:
         yaw = np.arctan2(fwd[0], -fwd[1])
         h = Rotation.from_rotvec([0.0, 0.0, -yaw]).as_matrix()
         g = h @ g
         x = x @ h.T
     nb = len(anny.names)
-    D = np.empty((n_win, nb, 3, 3))
+    D = np.empty((n_all, nb, 3, 3))
     for bi, p in enumerate(anny.parents):
         D[:, bi] = D[:, p] if p >= 0 else np.eye(3)
         src_j = next((j for j, bb in mapped.items() if bb == bi), None)
@@ -621,20 +647,30 @@ def retarget(
     quats = _mats_to_quats(local)
 
     root_pos = x[:, root_j] * scale
-    trans = np.empty((n_win, 3))
-    trans[:, :2] = root_pos[:, :2] - root_pos[0, :2]  # start at the origin
+    trans = np.empty((n_all, 3))
+    trans[:, :2] = root_pos[:, :2] - root_pos[n_ramp, :2]  # the window starts at the origin
     trans[:, 2] = root_pos[:, 2] - stand_h * scale  # 0 when standing as tall as the rest pose
 
-    # --- ramp in from the rest pose
+    # --- ramp in from the rest pose: weight w rises 0 -> 1 with zero slope at both ends
     if n_ramp:
         w = _smoothstep(np.arange(n_ramp) / n_ramp)
         ident = np.zeros_like(quats[0])
         ident[:, 3] = 1.0
-        rq = _slerp(np.broadcast_to(ident, (n_ramp, nb, 4)), np.broadcast_to(quats[0], (n_ramp, nb, 4)),
-                    np.broadcast_to(w[:, None], (n_ramp, nb)))
-        quats = np.concatenate([rq, quats])
-        trans = np.concatenate([w[:, None] * trans[0], trans])
+        quats[:n_ramp] = _slerp(np.broadcast_to(ident, (n_ramp, nb, 4)), quats[:n_ramp],
+                                np.broadcast_to(w[:, None], (n_ramp, nb)))
+        # horizontal velocity faded in by w (integrated back from the window's start), height blended by w
+        w_mid = _smoothstep((np.arange(n_ramp) + 0.5) / n_ramp)
+        step = np.diff(trans[: n_ramp + 1, :2], axis=0) * w_mid[:, None]
+        trans[:n_ramp, :2] = -np.cumsum(step[::-1], axis=0)[::-1]
+        trans[:n_ramp, 2] *= w
+        trans[:, :2] -= trans[0, :2]
+        g, x = g[n_ramp:], x[n_ramp:]  # measured on the window only
     poses = Rotation.from_quat(quats.reshape(-1, 4)).as_rotvec().reshape(-1, nb, 3)
+    clearance = None
+    if arm_clearance > 0:
+        from skinfree.motion.clearance import clear_arms
+
+        poses, clearance = clear_arms(body, poses, trans, arm_clearance)
     if n_ramp:
         poses[0] = 0.0  # exactly the rest pose (not a 1e-17 rotation)
         trans[0] = 0.0
@@ -665,7 +701,7 @@ def retarget(
         src.source or src.name, joint_map.name, float(np.median(allang)), float(np.percentile(allang, 95)),
         per_bone, scale, clip.num_frames, n_ramp, unmapped, warnings,
         raw_median_deg=float(np.median(allraw)), raw_p95_deg=float(np.percentile(allraw, 95)),
-        raw_per_bone=raw_bone, rest_offset_deg=rest_off,
+        raw_per_bone=raw_bone, rest_offset_deg=rest_off, clearance=clearance,
     )
     return clip, report
 

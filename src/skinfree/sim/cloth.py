@@ -2,7 +2,7 @@
 
 The body is one static mesh shape whose points and velocities are rewritten every substep (linear
 interpolation between frames) and refit; pinned garment vertices (waistband, collar) follow their body
-vertex. The garment first settles at the first body frame, then follows the motion.
+vertex with the rigid motion that best fits the body surface around it. The garment first settles at the first body frame, then follows the motion.
 """
 
 from __future__ import annotations
@@ -46,9 +46,14 @@ class SimConfig:
     # simulate in a frame that travels with the body's horizontal root translation, with its acceleration
     # as a fictitious force: a body walking at 1.2 m/s otherwise walked through the front of a loose shirt
     carry_horizontal: bool = True
+    # hands collide with the cloth: off by default, fingers passing through a skirt caught and tore it
+    collide_hands: bool = False
     device: str | None = None  # None: CUDA when available, else CPU
     # failure detection
     max_stretch: float = 3.0
+    # frames in a row the stretch may stay above max_stretch: a knee lifted through a skirt pinches a few
+    # edges to 3.4x for 2 frames and lets go, an explosion does not; twice max_stretch fails at once
+    stretch_patience: int = 3
     max_speed: float = 25.0  # m/s of any vertex between frames
 
     def to_dict(self) -> dict:
@@ -99,6 +104,7 @@ def simulate(
     on_frame: Callable[[int], None] | None = None,
     name: str = "clip",
     root_translation: np.ndarray | None = None,
+    collision_faces: np.ndarray | None = None,
 ) -> SimResult:
     """Simulate ``template`` on a body moving through ``body_vertices``.
 
@@ -113,6 +119,8 @@ def simulate(
         name: used in error messages.
         root_translation: (T, 3) the body's root translation, metres; with ``config.carry_horizontal`` its
             horizontal part moves the simulation frame (collisions see only the motion relative to the root).
+        collision_faces: (F', 3) the body triangles the cloth collides with (default ``body_faces``); the
+            quality figures always use the whole closed body.
 
     Returns:
         :class:`SimResult` with (T, N, 3) vertices.
@@ -157,7 +165,8 @@ def simulate(
         edge_kd=cfg.edge_kd,
         particle_radius=cfg.particle_radius,
     )
-    body_mesh = newton.Mesh(body_vertices[0], body_faces.reshape(-1), compute_inertia=False, is_solid=False)
+    coll_faces = body_faces if collision_faces is None else np.asarray(collision_faces, np.int32)
+    body_mesh = newton.Mesh(body_vertices[0], coll_faces.reshape(-1), compute_inertia=False, is_solid=False)
     shape_cfg = newton.ModelBuilder.ShapeConfig(mu=mat["contact_mu"])
     builder.add_shape_mesh(body=-1, mesh=body_mesh, cfg=shape_cfg)
     builder.color(include_bending=True)
@@ -190,7 +199,7 @@ def simulate(
     frame_dt = 1.0 / fps
     sub_dt = frame_dt / cfg.substeps
     rest_body = body_vertices[0]
-    pin_offset = template.vertices[pins] - rest_body[template.pin_body_vertices] if len(pins) else None
+    pin_rig = _PinRig(rest_body, template.pin_body_vertices, template.vertices[pins]) if len(pins) else None
 
     edges = template.edges()
     sewn = template.sewn_vertices
@@ -200,6 +209,7 @@ def simulate(
     out = np.zeros((n_frames, template.num_vertices, 3), np.float32)
     quality = {k: np.zeros(n_frames) for k in ("inside_fraction", "max_depth_m", "max_stretch")}
     prev = template.vertices.copy()
+    over = 0  # frames in a row above max_stretch
 
     # frames: settle_frames copies of frame 0, then the motion
     schedule = [0] * cfg.settle_frames + list(range(n_frames))
@@ -219,10 +229,10 @@ def simulate(
             wmesh.points.assign(pts)
             wmesh.velocities.assign(body_vel)
             wmesh.refit()
-            if pin_offset is not None:
+            if pin_rig is not None:
                 q = state0.particle_q.numpy()
                 qd = state0.particle_qd.numpy()
-                target = pts[template.pin_body_vertices] + pin_offset
+                target = pin_rig.targets(pts)
                 qd[pins] = (target - q[pins]) / sub_dt
                 q[pins] = target
                 state0.particle_q.assign(q)
@@ -232,7 +242,7 @@ def simulate(
             solver.step(state0, state1, control, contacts, sub_dt)
             state0, state1 = state1, state0
         prev_body = cur_body
-        cur = state0.particle_q.numpy()
+        cur = state0.particle_q.numpy().copy()  # a view would alias ``prev`` after the state swaps
         if not np.isfinite(cur).all():
             raise SimulationFailed(f"{name}: garment went non-finite at frame {fi} (step {step})")
         speed = float(np.linalg.norm(cur - prev, axis=1).max() / frame_dt)
@@ -241,7 +251,8 @@ def simulate(
             continue
         sdf.update(cur_body[None])
         q = frame_quality(cur, sdf, edges, rest_len)
-        if q["max_stretch"] > cfg.max_stretch or speed > cfg.max_speed:
+        over = over + 1 if q["max_stretch"] > cfg.max_stretch else 0
+        if over >= max(1, cfg.stretch_patience) or q["max_stretch"] > 2 * cfg.max_stretch or speed > cfg.max_speed:
             raise SimulationFailed(
                 f"{name}: garment exploded at frame {fi} (max stretch {q['max_stretch']:.2f}, "
                 f"max speed {speed:.1f} m/s)"
@@ -252,6 +263,50 @@ def simulate(
         if on_frame is not None:
             on_frame(fi)
     return SimResult(out, quality, time.perf_counter() - t0)
+
+
+class _PinRig:
+    """Targets of pinned garment vertices: each rides the rigid motion that best fits the body surface
+    around its body vertex (weighted Kabsch over a few centimetres).
+
+    A pin tied to a single body vertex, or to one body triangle's frame, stretched the waistband: neighbouring
+    pins sat on skin that slides and turns differently (2x edge stretch at the back of a skirt within 0.5 s of
+    walking). Neighbouring pins share most of their patch, so the band moves almost rigidly, as an elastic
+    waistband does.
+    """
+
+    def __init__(self, rest_body: np.ndarray, pin_body_vertices: np.ndarray, pin_rest: np.ndarray,
+                 radius: float = 0.05, min_neighbours: int = 12):
+        from scipy.spatial import cKDTree
+
+        rest_body = np.asarray(rest_body, np.float64)
+        tree = cKDTree(rest_body)
+        centres = rest_body[np.asarray(pin_body_vertices)]
+        near = tree.query_ball_point(centres, radius)
+        kmax = max(min_neighbours, max(len(n) for n in near))
+        idx = np.zeros((len(centres), kmax), np.int64)
+        w = np.zeros((len(centres), kmax))
+        for p, n in enumerate(near):
+            if len(n) < min_neighbours:
+                n = tree.query(centres[p], min_neighbours)[1].tolist()
+            d = np.linalg.norm(rest_body[n] - centres[p], axis=1)
+            idx[p, : len(n)] = n
+            w[p, : len(n)] = np.exp(-0.5 * (d / (0.5 * radius)) ** 2)
+        self.idx, self.w = idx, w / w.sum(1, keepdims=True)
+        self.c0 = np.einsum("pk,pkc->pc", self.w, rest_body[idx])
+        self.x0 = rest_body[idx] - self.c0[:, None]
+        self.local = np.asarray(pin_rest, np.float64) - self.c0
+
+    def targets(self, body: np.ndarray) -> np.ndarray:
+        """(P, 3) pin positions for body vertices ``body`` (V, 3)."""
+        x = np.asarray(body, np.float64)[self.idx]
+        c = np.einsum("pk,pkc->pc", self.w, x)
+        h = np.einsum("pk,pki,pkj->pij", self.w, self.x0, x - c[:, None])
+        u, _, vt = np.linalg.svd(h)
+        d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
+        vt[:, 2] *= d[:, None]
+        rot = np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)
+        return (c + np.einsum("pij,pj->pi", rot, self.local)).astype(np.float32)
 
 
 def drape(
