@@ -43,9 +43,20 @@ def _predictor(a, ds):
         cache._encoding = PositionEncoding(v.min(0) - pad, v.max(0) + pad)
     gp = GarmentPredictor.__new__(GarmentPredictor)
     gp.run, gp.cache, gp.fusion, gp._fusers = None, cache, fusion, {}
-    gp.net = Predictor({m: TransferNet(cfg.model, load_pretrained=False) for m in ("pos", "nrm")}, cfg)
+    nets = {m: TransferNet(cfg.model, load_pretrained=False) for m in ("pos", "nrm")}
+    for net in nets.values():
+        if net.ridge is not None:
+            # untrained: a ridge base fitted to noise over every pixel costs at least what a real one does
+            # (a real base reads only the body's pixels)
+            g = torch.Generator().manual_seed(0)
+            for name in ds.template_names:
+                shape = (max(4, cfg.model.base_components + 1), 2, 3, size, size)
+                net.ridge.fit(name, torch.rand(shape, generator=g), torch.rand(shape, generator=g),
+                              torch.ones(2, 1, size, size))
+    gp.net = Predictor(nets, cfg)
     gp.templates = ds.template_names
-    return gp, f"untrained {a.config} networks at {size} px"
+    base = f", ridge base ({cfg.model.base_components} components, fitted to noise)" if cfg.model.base == "ridge" else ""
+    return gp, f"untrained {a.config} networks at {size} px{base}"
 
 
 def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> tuple[float, float]:
@@ -74,7 +85,7 @@ def main() -> int:
     ap.add_argument("--data", required=True, help="dataset folder holding the garment template")
     ap.add_argument("--garment", required=True)
     ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--motion", default="131_01_walk@4.5-6.5", help="motion spec (as for data generate)")
+    ap.add_argument("--motion", default="131_01_walk@4-5.967", help="motion spec (as for data generate)")
     ap.add_argument("--run", help="trained run (default: untrained networks of --config)")
     ap.add_argument("--config", default="cpu", help="training config whose networks are timed without --run")
     ap.add_argument("--image-size", type=int, help="image size without --run (default: the config's)")
