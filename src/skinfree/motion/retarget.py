@@ -321,7 +321,7 @@ class RetargetReport:
             source direction, including, for bones kept at rest (``JointMap.keep_rest``), the constant
             difference in how the two skeletons place those joints.
         rest_offset_deg: {anny bone: degrees} that constant rest-direction difference of the bones kept at rest.
-        clearance: the :class:`~skinfree.motion.clearance.ArmClearance` of the arm-lift step, if it ran.
+        clearance: the :class:`~skinfree.motion.clearance.ArmClearance` of the arm-clearance step, if it ran.
 
     For bones whose rest offset turns anny's rest bone onto the source's, the angle compares the source's FK
     bone direction with anny's posed one. For bones kept at rest (root, trunk, collars), the source direction
@@ -500,8 +500,8 @@ def retarget(
         ramp_s: seconds of blend from anny's rest pose prepended before the window (frame 0 is exactly the
             rest pose); 0 for none.
         name: clip name (default: the source's).
-        arm_clearance: metres of gap kept between forearms/hands and the trunk by lifting the upper arm
-            sideways where needed (:mod:`skinfree.motion.clearance`); 0 leaves the arms as retargeted.
+        arm_clearance: metres of gap kept between forearms/hands and the trunk by turning the upper arm at
+            the shoulder where needed (:mod:`skinfree.motion.clearance`); 0 leaves the arms as retargeted.
 
     Returns the clip (poses (T, 104, 3) local-ref axis-angle, root translation (T, 3) metres, T = ramp frames +
     window frames) and the measured :class:`RetargetReport`.
@@ -668,7 +668,7 @@ def retarget(
     poses = Rotation.from_quat(quats.reshape(-1, 4)).as_rotvec().reshape(-1, nb, 3)
     clearance = None
     if arm_clearance > 0:
-        from skinfree.motion.clearance import clear_arms
+        from skinfree.motion.clearance import clear_arms  # poses the body: torch only when a clip is made
 
         poses, clearance = clear_arms(body, poses, trans, arm_clearance)
     if n_ramp:
