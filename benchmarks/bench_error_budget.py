@@ -61,7 +61,7 @@ def main() -> int:
     from skinfree.fusion.fuse import FusionConfig
     from skinfree.fusion.predict import GarmentPredictor
     from skinfree.fusion.synthetic import oracle_images
-    from skinfree.render.normalize import to_body_frame
+    from skinfree.geometry.frames import to_body_frame
     from skinfree.threads import set_threads
 
     try:

@@ -33,13 +33,14 @@ def main() -> None:
 
     from skinfree.body import get_body
     from skinfree.eval.metrics import rmse
-    from skinfree.fusion import BodySDF, FusionConfig, Fuser
+    from skinfree.fusion import FusionConfig, Fuser
     from skinfree.fusion import losses as L
     from skinfree.fusion.synthetic import add_wrinkles, oracle_images, skin_garment
     from skinfree.garments.builtin import make_builtin
+    from skinfree.geometry.sdf import BodySDF
     from skinfree.motion import generate_motion
     from skinfree.render.cameras import front_back_cameras
-    from skinfree.render.encoding import vertex_normals
+    from skinfree.geometry.mesh import vertex_normals
     from skinfree.render.raster import rasterize_template
 
     body = get_body()

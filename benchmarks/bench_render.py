@@ -23,8 +23,8 @@ from skinfree.render import (  # noqa: E402
     FrameImageDataset,
     front_back_cameras,
     rasterize_template,
-    vertex_normals,
 )
+from skinfree.geometry import vertex_normals  # noqa: E402
 
 
 def timeit(fn, repeat: int = 5, warmup: int = 1) -> float:

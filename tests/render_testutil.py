@@ -14,7 +14,7 @@ from skinfree.garments.template import GarmentTemplate, template_path
 
 def body_garment(name: str = "shirt") -> GarmentTemplate:
     """A torso garment cut from the anny rest body and pushed 1.5 cm out along its normals."""
-    from skinfree.render.encoding import vertex_normals
+    from skinfree.geometry.mesh import vertex_normals
 
     body = get_body()
     v = body.rest_vertices().numpy().astype(np.float64)

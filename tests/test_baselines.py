@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from skinfree.baselines import baseline_names, fit_baseline_cli, get_baseline, load_any, predict_baseline
+from skinfree.baselines import baseline_names, fit_baseline, get_baseline, load_any, predict_baseline
 from skinfree.baselines.base import PreparedClip, train_adam
 from skinfree.baselines.lbs import SkinnedGarment
 from skinfree.body.skinning import (
@@ -23,8 +23,8 @@ from skinfree.body.skinning import (
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.garments.template import GarmentTemplate, template_path
+from skinfree.geometry.frames import from_body_frame, to_body_frame
 from skinfree.io import atomic_save_npz, atomic_write_json
-from skinfree.render.normalize import from_body_frame, to_body_frame
 
 
 def _rest(body, shape):
@@ -274,10 +274,10 @@ def test_entry_points_and_errors(synthetic, tmp_path):
         get_baseline("nope")
     assert {"lbs", "mlp3d", "gcn3d", "it_lbs", "lbs_it", "auto_uv"} <= set(baseline_names())
     with pytest.raises(SkinfreeError, match="unknown config key"):
-        fit_baseline_cli("lbs", synthetic.root, "patch", tmp_path / "x", overrides=["stepz=3"], progress=False)
+        fit_baseline("lbs", synthetic.root, "patch", tmp_path / "x", overrides=["stepz=3"], progress=False)
     with pytest.raises(SkinfreeError, match="no garment template"):
-        fit_baseline_cli("lbs", synthetic.root, "nope", tmp_path / "x", progress=False)
-    out = fit_baseline_cli("lbs", synthetic.root, "patch", tmp_path / "lbs", overrides=["displacement=false"],
+        fit_baseline("lbs", synthetic.root, "nope", tmp_path / "x", progress=False)
+    out = fit_baseline("lbs", synthetic.root, "patch", tmp_path / "lbs", overrides=["displacement=false"],
                            progress=False)
     clip = synthetic.load_clip(synthetic.clip_ids("test")[0])
     pred = predict_baseline(out, clip.motion.poses, clip.motion.root_translation, clip.body_shape)

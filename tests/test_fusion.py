@@ -15,8 +15,8 @@ from skinfree.fusion import losses as L
 from skinfree.fusion.fuse import PRESETS
 from skinfree.fusion.synthetic import add_wrinkles, oracle_images
 from skinfree.garments.fitting import ring_grid_faces
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.render.cameras import front_back_cameras
-from skinfree.render.encoding import vertex_normals
 from skinfree.render.raster import rasterize_template
 from skinfree.render.renderer import AttributeRenderer
 

@@ -9,9 +9,9 @@ import torch
 from skinfree.eval.metrics import penetration, rmse
 from skinfree.fusion import FusionConfig, Fuser
 from skinfree.fusion.synthetic import oracle_images
+from skinfree.geometry.frames import to_body_frame
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.render.cameras import front_back_cameras
-from skinfree.render.encoding import vertex_normals
-from skinfree.render.normalize import to_body_frame
 from skinfree.render.raster import rasterize_template
 
 pytestmark = pytest.mark.slow

@@ -12,7 +12,8 @@ from render_testutil import make_dataset
 from skinfree.body import get_body
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
-from skinfree.render import FrameImageDataset, decode_normals, to_body_frame, vertex_normals
+from skinfree.geometry import to_body_frame, vertex_normals
+from skinfree.render import FrameImageDataset, decode_normals
 from skinfree.render.image_dataset import IMAGE_KEYS
 
 RES = 48

@@ -4,7 +4,7 @@ import torch
 import trimesh
 
 from skinfree.errors import SkinfreeError
-from skinfree.fusion.sdf import BodySDF
+from skinfree.geometry.sdf import BodySDF
 
 R = 0.5
 

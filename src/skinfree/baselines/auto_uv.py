@@ -22,9 +22,9 @@ import torch
 from skinfree.baselines.image_base import ImageBaseline, render_pair
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.geometry.frames import from_body_frame, to_body_frame
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.render.cameras import Camera
-from skinfree.render.encoding import vertex_normals
-from skinfree.render.normalize import from_body_frame, to_body_frame
 from skinfree.render.raster import TemplateRaster, rasterize_template
 
 

@@ -20,8 +20,8 @@ import torch
 from skinfree.baselines.image_base import ImageBaseline, render_pair
 from skinfree.baselines.lbs import SkinnedGarment
 from skinfree.data.dataset import GarmentDataset
-from skinfree.render.encoding import vertex_normals
-from skinfree.render.normalize import from_body_frame, to_body_frame
+from skinfree.geometry.frames import from_body_frame, to_body_frame
+from skinfree.geometry.mesh import vertex_normals
 
 
 class _SkinnedImageBaseline(ImageBaseline):

@@ -26,7 +26,6 @@ from torch import nn
 
 from skinfree.baselines.base import (
     MLP,
-    CanonicalBody,
     PreparedClip,
     Standardizer,
     TorchBaseline,
@@ -56,6 +55,7 @@ from skinfree.body.skinning import (
 from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.garments.fitting import CanonicalBody
 
 
 @dataclass

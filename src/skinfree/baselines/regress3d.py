@@ -1,6 +1,6 @@
 """Direct 3D regressors of garment positions and normals (paper Table "Variants with IT": 3D MLP, 3D GCN).
 
-Both work in the body frame (:mod:`skinfree.render.normalize`: the body's global rotation and translation
+Both work in the body frame (:mod:`skinfree.geometry.frames`: the body's global rotation and translation
 removed), predict per-vertex offsets from the template and normals, and use no skinning:
 
 - ``mlp3d``: rotation-6D pose features (+ body shape) -> MLP -> ``N x (3 + 3)`` (position offset, normal).
@@ -27,7 +27,6 @@ from torch import nn
 
 from skinfree.baselines.base import (
     MLP,
-    CanonicalBody,
     PreparedClip,
     Standardizer,
     TorchBaseline,
@@ -50,8 +49,9 @@ from skinfree.body.skinning import garment_bones, nearest_skinning_weights
 from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
-from skinfree.render.encoding import vertex_normals
-from skinfree.render.normalize import from_body_frame, to_body_frame
+from skinfree.garments.fitting import CanonicalBody
+from skinfree.geometry.frames import from_body_frame, to_body_frame
+from skinfree.geometry.mesh import mesh_edges, vertex_normals
 
 
 @dataclass
@@ -129,9 +129,7 @@ def normalized_adjacency(faces: np.ndarray, n: int) -> torch.Tensor:
     Row-normalised rather than the symmetric ``D^-1/2 (A + I) D^-1/2``: the symmetric form scales a constant
     field by degree-dependent factors, which showed as vertex-to-vertex roughness in the regressed meshes.
     """
-    f = np.asarray(faces, np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.unique(np.sort(e, 1), axis=0)
+    e = mesh_edges(np.asarray(faces, np.int64))
     rows = np.concatenate([e[:, 0], e[:, 1], np.arange(n)])
     cols = np.concatenate([e[:, 1], e[:, 0], np.arange(n)])
     deg = np.bincount(rows, minlength=n).astype(np.float64)
@@ -225,7 +223,7 @@ def fuse_normals_3d(positions: torch.Tensor, normals: torch.Tensor, faces: torch
     if steps <= 0:
         return positions
     f = torch.as_tensor(faces, dtype=torch.long)
-    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(1).values.unique(dim=0)
+    e = mesh_edges(f)
     rest = (rest_vertices[e[:, 0]] - rest_vertices[e[:, 1]]).norm(dim=-1)
     target = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     v = positions.detach().clone().requires_grad_(True)

@@ -18,6 +18,7 @@ import torch
 from skinfree.data.dataset import DATASET_FORMAT, DATASET_VERSION, GarmentDataset, clip_id
 from skinfree.data.presets import GarmentSpec, Preset, get_preset
 from skinfree.errors import SimulationFailed, SkinfreeError
+from skinfree.garments.fitting import refit_template
 from skinfree.garments.template import GarmentTemplate, template_path
 from skinfree.io import atomic_save_npz, atomic_write_json, read_json
 
@@ -302,26 +303,6 @@ def collision_faces(body, cfg) -> np.ndarray:
     or all but the hands' (``collide_hands`` off)."""
     faces = body.faces.numpy()
     return faces if cfg.collide_hands else faces[~body.hand_faces()]
-
-
-def refit_template(tpl: GarmentTemplate, body, shape: np.ndarray) -> GarmentTemplate:
-    """Carry a template fitted to one body shape onto another by the displacement of its nearest body vertex,
-    then push it out of the new body. Topology (and so the rendered silhouette's triangles) is unchanged."""
-    from scipy.spatial import cKDTree
-
-    from skinfree.garments.fitting import body_trimesh, push_out
-
-    src = body.rest_vertices(tpl.body_shape).numpy().astype(np.float64)
-    dst = body.rest_vertices(shape).numpy().astype(np.float64)
-    nn = cKDTree(src).query(tpl.vertices, k=4)
-    w = 1.0 / np.maximum(nn[0], 1e-6)
-    w /= w.sum(1, keepdims=True)
-    disp = (w[..., None] * (dst - src)[nn[1]]).sum(1)
-    v = push_out(tpl.vertices + disp, body_trimesh(dst, body.faces.numpy()), 0.009)
-    pin_body = cKDTree(dst).query(v[tpl.pins])[1] if len(tpl.pins) else tpl.pin_body_vertices
-    sewn = None if tpl.rest_shape is None else tpl.rest_shape + (v - tpl.vertices)
-    return GarmentTemplate(tpl.name, tpl.garment_type, v, tpl.faces, tpl.pins, pin_body, tpl.loose, shape,
-                           rest_shape=sewn, fabric=tpl.fabric)
 
 
 def _worker(args):

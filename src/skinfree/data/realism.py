@@ -27,6 +27,8 @@ import torch
 
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.garments.fitting import CanonicalBody
+from skinfree.geometry.mesh import neighbour_mean, vertex_normals
 
 REGIONS = ("torso", "arms", "legs", "head", "other")
 
@@ -77,7 +79,7 @@ def nearest_vertices(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
 def rest_ease(template_vertices: np.ndarray, body_vertices: np.ndarray, body_faces: np.ndarray) -> np.ndarray:
     """(N,) signed distance in metres (positive outside, winding-number sign) from each garment vertex
     (N, 3) to the body mesh ``body_vertices`` (V, 3), ``body_faces`` (F, 3)."""
-    from skinfree.fusion.sdf import BodySDF
+    from skinfree.geometry.sdf import BodySDF
 
     tv = np.asarray(template_vertices, np.float32)
     if tv.ndim != 2 or tv.shape[1] != 3:
@@ -142,32 +144,6 @@ def skinning_residual(
     return np.linalg.norm(skinned - gt, axis=-1)
 
 
-def _umbrella(faces: np.ndarray, n: int):
-    """(N, N) sparse row-stochastic mean-of-neighbours operator; isolated vertices map to themselves."""
-    import scipy.sparse as sp
-
-    f = np.asarray(faces, np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    a = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
-    deg = np.asarray(a.sum(1)).ravel()
-    lone = deg == 0
-    a = a + sp.csr_matrix((np.ones(lone.sum()), (np.nonzero(lone)[0], np.nonzero(lone)[0])), shape=(n, n))
-    return sp.diags(1.0 / np.maximum(deg + lone, 1)) @ a
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(T, N, 3) area-weighted unit vertex normals of ``vertices`` (T, N, 3); zero where a vertex has no face."""
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    fn = np.cross(v[:, f[:, 1]] - v[:, f[:, 0]], v[:, f[:, 2]] - v[:, f[:, 0]])  # (T, F, 3), |.| = 2 area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, (slice(None), f[:, k]), fn)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
-
-
 def wrinkle_angles(
     vertices: np.ndarray, faces: np.ndarray, iterations: int = SMOOTH_ITERATIONS, lam: float = SMOOTH_LAMBDA
 ) -> np.ndarray:
@@ -182,7 +158,7 @@ def wrinkle_angles(
     if v.ndim != 3 or v.shape[2] != 3:
         raise SkinfreeError(f"vertices must be (T, N, 3), got {v.shape}")
     t, n, _ = v.shape
-    op = _umbrella(faces, n)
+    op = neighbour_mean(faces, n)
     flat = v.transpose(1, 0, 2).reshape(n, t * 3)  # every frame smoothed in one sparse product
     s = flat
     for _ in range(iterations):
@@ -230,7 +206,6 @@ def compute_realism(
     """
     from tqdm import tqdm
 
-    from skinfree.baselines.base import CanonicalBody
     from skinfree.body import get_body
 
     if max_frames_per_clip is not None and max_frames_per_clip < 1:

@@ -14,6 +14,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from skinfree.errors import SkinfreeError
+from skinfree.geometry.mesh import mesh_edges
 
 MM = 1000.0
 
@@ -81,7 +82,7 @@ def _edges(faces: ArrayLike | None, edges: ArrayLike | None, n: int) -> np.ndarr
         f = np.asarray(faces.cpu() if isinstance(faces, torch.Tensor) else faces, dtype=np.int64)
         if f.ndim != 2 or f.shape[1] != 3:
             raise SkinfreeError(f"faces must be (F, 3), got {tuple(f.shape)}")
-        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        e = mesh_edges(f)
     else:
         e = np.asarray(edges.cpu() if isinstance(edges, torch.Tensor) else edges, dtype=np.int64)
         if e.ndim != 2 or e.shape[1] != 2:
@@ -209,7 +210,7 @@ def penetration(
         body_vertices: (T, V, 3) posed body vertices, metres, same frames.
         body_faces: (F, 3) body triangles.
     """
-    from skinfree.fusion.sdf import BodySDF
+    from skinfree.geometry.sdf import BodySDF
 
     gv = _seq(garment, "garment")
     bv = _seq(body_vertices, "body")

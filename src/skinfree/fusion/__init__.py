@@ -1,4 +1,3 @@
 """3D multimodal fusion (paper §3.3): transferred position/normal images -> deformed garment vertices."""
 
 from skinfree.fusion.fuse import PRESETS, FusionConfig, FusionResult, Fuser, fuse  # noqa: F401
-from skinfree.fusion.sdf import BodySDF  # noqa: F401

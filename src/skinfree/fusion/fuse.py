@@ -16,20 +16,22 @@ normalised body frame (the caller decodes the network's RGB).
 
 from __future__ import annotations
 
-import dataclasses
+import os
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Literal
+from pathlib import Path
+from typing import Callable, Literal, Sequence
 
 import numpy as np
 import torch
 
+from skinfree.config import apply_overrides, config_from_dict, config_to_dict, read_yaml_mapping
 from skinfree.errors import SkinfreeError
 from skinfree.fusion import losses as L
 from skinfree.fusion.init import InitPlan, initial_positions, make_init_plan
 from skinfree.fusion.linear import LinearFusion
-from skinfree.fusion.sdf import BodySDF
-from skinfree.render.encoding import vertex_normals
+from skinfree.geometry.mesh import mesh_edges, vertex_normals
+from skinfree.geometry.sdf import BodySDF
 from skinfree.render.raster import TemplateRaster
 from skinfree.render.renderer import AttributeRenderer
 
@@ -72,7 +74,7 @@ class FusionConfig:
         lsq_mu: damping of the least-squares readout towards the single-pixel reading. Small values invert
             exact images best; on images from an imperfect network, weakly supported silhouette vertices
             then amplify its errors (on three held-out clips, 0.1 lowered Hausdorff by up to 10 mm).
-        sdf_sign: sign method of the body SDF (see :mod:`skinfree.fusion.sdf`).
+        sdf_sign: sign method of the body SDF (see :mod:`skinfree.geometry.sdf`).
         mode: ``"paper"`` (the two Adam stages above) or ``"fast"`` (sparse linear solves, prefactored per
             garment: :mod:`skinfree.fusion.linear`; uses the fields below, ``use_normal`` and
             ``use_collision``, and ignores the Adam settings).
@@ -145,6 +147,29 @@ class FusionConfig:
         if name not in PRESETS:
             raise SkinfreeError(f"unknown fusion preset {name!r} (known: {', '.join(PRESETS)})")
         return cls(**{**PRESETS[name], **overrides})
+
+    @classmethod
+    def from_spec(cls, spec: str | os.PathLike | None = None, overrides: Sequence[str] = ()) -> "FusionConfig":
+        """Settings from a preset name (:data:`PRESETS`; None: ``"full"``) or a YAML file of these keys (at its
+        top level or under ``fusion:``), then ``fusion.KEY=VALUE`` overrides (values parsed as YAML; the
+        ``fusion.`` prefix may be left out), the way training settings are given.
+
+        Raises:
+            SkinfreeError: neither a preset nor a readable YAML mapping, an unknown key, or a bad value.
+        """
+        name = "full" if spec is None else str(spec)
+        data = config_to_dict(cls())
+        if name in PRESETS:
+            data.update(PRESETS[name])
+        else:
+            if not Path(name).is_file():
+                raise SkinfreeError(f"fusion {name!r} is neither a preset ({', '.join(PRESETS)}) nor a YAML file")
+            loaded = read_yaml_mapping(name, "fusion file")
+            if set(loaded) == {"fusion"} and isinstance(loaded["fusion"], dict):
+                loaded = loaded["fusion"]
+            data.update(loaded)
+        apply_overrides(data, [o[len("fusion."):] if o.startswith("fusion.") else o for o in overrides])
+        return config_from_dict(cls, data)
 
     def lambda_rn_for(self, garment_type: str) -> float:
         if self.lambda_rn is not None:
@@ -219,9 +244,7 @@ class Fuser:
         self.garment_type = garment_type
         self.raster = raster
         self.renderer = AttributeRenderer(raster)
-        e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-        self.edges = torch.unique(torch.sort(e, 1).values, dim=0)
-        self.edges = self.edges[self.edges[:, 0] != self.edges[:, 1]]
+        self.edges = mesh_edges(f)
         self.rest_lengths = L.edge_lengths(self.template[None], self.edges)[0]
         self.plan: InitPlan = make_init_plan(
             self.template, self.edges, raster, self.config.min_visible_weight, self.config.readout, self.config.lsq_mu
@@ -499,8 +522,3 @@ def fuse(
     """
     fuser = Fuser(template_vertices, faces, raster, garment_type, config)
     return fuser(pos_images, nrm_images, body_vertices, body_faces)
-
-
-def config_with(config: FusionConfig, **changes) -> FusionConfig:
-    """A copy of ``config`` with ``changes`` (validated)."""
-    return dataclasses.replace(config, **changes)

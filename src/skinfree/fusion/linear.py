@@ -129,7 +129,7 @@ class LinearFusion:
         """(B, N, 3) vertices refined by the linear normal constraints, starting from ``x0`` (B, N, 3)."""
         if self.normal_weight <= 0 or len(self.normal_edges) == 0:
             return x0
-        from skinfree.render.encoding import vertex_normals
+        from skinfree.geometry.mesh import vertex_normals
 
         nbar = vertex_normals(torch.from_numpy(self.template)[None], torch.from_numpy(self.faces))[0].numpy()
         n = self.read(nrm_images, nbar, self.a @ nbar)

@@ -12,8 +12,8 @@ from scipy.spatial import cKDTree
 
 from skinfree.body.base import BodyModel
 from skinfree.garments.template import GarmentTemplate
-from skinfree.render.encoding import vertex_normals
-from skinfree.render.normalize import to_body_frame
+from skinfree.geometry.frames import to_body_frame
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.render.renderer import AttributeRenderer
 
 

@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 import trimesh
 from scipy.spatial import cKDTree
+
+from skinfree.body.base import BodyModel, BodyOutput
+from skinfree.garments.template import GarmentTemplate
+from skinfree.geometry.mesh import face_edges
 
 
 def body_trimesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
@@ -63,9 +68,7 @@ def signed_distance(points: np.ndarray, body: trimesh.Trimesh) -> np.ndarray:
 
 def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """Vertex index arrays of each boundary loop of a triangle mesh."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    es = np.sort(e, axis=1)
-    uniq, counts = np.unique(es, axis=0, return_counts=True)
+    uniq, counts = np.unique(face_edges(faces), axis=0, return_counts=True)
     bnd = uniq[counts == 1]
     adj: dict[int, list[int]] = {}
     for a, b in bnd:
@@ -121,3 +124,57 @@ def remesh(vertices: np.ndarray, faces: np.ndarray, edge: float, iterations: int
     )
     m = ms.current_mesh()
     return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64)
+
+
+def refit_template(tpl: GarmentTemplate, body, shape: np.ndarray) -> GarmentTemplate:
+    """Carry a template fitted to one body shape onto another by the displacement of its nearest body vertex,
+    then push it out of the new body. Topology (and so the rendered silhouette's triangles) is unchanged.
+
+    Args:
+        tpl: the template, fitted to ``tpl.body_shape``.
+        body: the body model (its ``rest_vertices(shape)`` and ``faces``).
+        shape: the new body shape parameters.
+
+    Returns:
+        A new template at ``shape``: vertices moved, pins re-attached to the nearest new body vertices.
+    """
+    src = body.rest_vertices(tpl.body_shape).numpy().astype(np.float64)
+    dst = body.rest_vertices(shape).numpy().astype(np.float64)
+    nn = cKDTree(src).query(tpl.vertices, k=4)
+    w = 1.0 / np.maximum(nn[0], 1e-6)
+    w /= w.sum(1, keepdims=True)
+    disp = (w[..., None] * (dst - src)[nn[1]]).sum(1)
+    v = push_out(tpl.vertices + disp, body_trimesh(dst, body.faces.numpy()), 0.009)
+    pin_body = cKDTree(dst).query(v[tpl.pins])[1] if len(tpl.pins) else tpl.pin_body_vertices
+    sewn = None if tpl.rest_shape is None else tpl.rest_shape + (v - tpl.vertices)
+    return GarmentTemplate(tpl.name, tpl.garment_type, v, tpl.faces, tpl.pins, pin_body, tpl.loose, shape,
+                           rest_shape=sewn, fabric=tpl.fabric)
+
+
+class CanonicalBody:
+    """The body at the canonical (zero) pose, per body shape, with garment templates carried onto each shape."""
+
+    def __init__(self, body: BodyModel, template: GarmentTemplate) -> None:
+        self.body = body
+        self.template = template
+        self._rest: dict[bytes, BodyOutput] = {}
+        self._tpl: dict[bytes, np.ndarray] = {}
+
+    def rest(self, shape: np.ndarray) -> BodyOutput:
+        """The body at zero pose for ``shape``: vertices (1, V, 3), bone transforms (1, J, 4, 4)..."""
+        key = np.asarray(shape, np.float32).tobytes()
+        if key not in self._rest:
+            self._rest[key] = self.body.forward(torch.zeros(1, len(self.body.bone_names), 3), None, shape)
+        return self._rest[key]
+
+    def template_vertices(self, shape: np.ndarray) -> np.ndarray:
+        """(N, 3) the template on ``shape`` at zero pose (refitted like the generator does for other shapes)."""
+        shape = np.asarray(shape, np.float32)
+        key = shape.tobytes()
+        if key not in self._tpl:
+            ts = self.template.body_shape
+            if ts is None or np.allclose(ts, shape, atol=1e-6):
+                self._tpl[key] = self.template.vertices
+            else:
+                self._tpl[key] = refit_template(self.template, self.body, shape).vertices
+        return self._tpl[key]

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
+from skinfree.geometry.mesh import mesh_edges
 from skinfree.io import atomic_save_npz, load_npz
 
 GARMENT_TYPES = ("tshirt", "pants", "skirt", "dress", "custom")
@@ -81,9 +82,7 @@ class GarmentTemplate:
 
     def edges(self) -> np.ndarray:
         """(E, 2) int64 unique undirected edges."""
-        e = np.concatenate([self.faces[:, [0, 1]], self.faces[:, [1, 2]], self.faces[:, [2, 0]]])
-        e = np.sort(e, axis=1)
-        return np.unique(e, axis=0)
+        return mesh_edges(self.faces)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write to ``path`` (``.npz``; metadata as a JSON string) atomically."""

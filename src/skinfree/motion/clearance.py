@@ -17,6 +17,8 @@ from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from skinfree.geometry.mesh import vertex_normals
+
 _FOREARM = ("lowerarm", "wrist", "metacarpal", "finger")
 _TRUNK = ("root", "pelvis", "spine", "upperleg01", "upperleg02", "breast")
 
@@ -62,14 +64,6 @@ def _turn(poses: np.ndarray, bone: int, rotvec: np.ndarray) -> np.ndarray:
     return p
 
 
-def _vertex_normals(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    n = np.zeros_like(v)
-    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
-
-
 def _push_axes(body, poses, trans, bone: int, fore, trunk) -> np.ndarray:
     """(T, 3) unit axes, in the bone's local-ref frame, of the turn at the shoulder that moves the forearm
     point nearest the trunk straight out along the trunk's surface normal there."""
@@ -86,7 +80,7 @@ def _push_axes(body, poses, trans, bone: int, fore, trunk) -> np.ndarray:
         d, j = cKDTree(v[ti]).query(v[fi])
         k = int(d.argmin())
         p, q = v[fi[k]], ti[j[k]]
-        n = _vertex_normals(v, faces)[q]
+        n = vertex_normals(v, faces)[q]
         r = p - bt[t, bone, :3, 3]
         a = np.cross(r, n)
         a /= np.linalg.norm(a) + 1e-12

@@ -1,4 +1,4 @@
-"""Vertex normals and the linear RGB rescaling of positions and normals (paper §3.1, "RGB(.)")."""
+"""The linear RGB rescaling of positions and normals (paper §3.1, "RGB(.)")."""
 
 from __future__ import annotations
 
@@ -9,36 +9,6 @@ import numpy as np
 import torch
 
 from skinfree.errors import SkinfreeError
-
-
-def vertex_normals(vertices: torch.Tensor | np.ndarray, faces: torch.Tensor | np.ndarray, eps: float = 1e-12):
-    """Unit area-weighted vertex normals (differentiable in torch).
-
-    Args:
-        vertices: (N, 3) or (B, N, 3) positions (torch or numpy; the result has the same type).
-        faces: (F, 3) int triangles; normals follow their winding (counter-clockwise = outward).
-        eps: norm floor, so isolated vertices get a zero normal rather than NaN.
-
-    Returns:
-        Normals shaped like ``vertices``.
-    """
-    is_np = not torch.is_tensor(vertices)
-    v = torch.as_tensor(np.asarray(vertices)) if is_np else vertices
-    f = torch.as_tensor(np.asarray(faces) if not torch.is_tensor(faces) else faces, device=v.device).long()
-    if v.shape[-1] != 3 or v.ndim not in (2, 3):
-        raise SkinfreeError(f"vertices must be (N, 3) or (B, N, 3), got {tuple(v.shape)}")
-    squeeze = v.ndim == 2
-    if squeeze:
-        v = v.unsqueeze(0)
-    a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
-    fn = torch.cross(b - a, c - a, dim=-1)  # length = 2 * area: area weighting for free
-    n = torch.zeros_like(v)
-    for k in range(3):
-        n = n.index_add(1, f[:, k], fn)
-    n = n / n.norm(dim=-1, keepdim=True).clamp_min(eps)
-    if squeeze:
-        n = n.squeeze(0)
-    return n.numpy() if is_np else n
 
 
 def encode_normals(n):

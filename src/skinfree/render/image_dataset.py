@@ -27,10 +27,11 @@ import numpy as np
 import torch
 
 from skinfree.errors import SkinfreeError
+from skinfree.geometry.frames import to_body_frame
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_path, atomic_write_json, read_json
 from skinfree.render.cameras import Camera, front_back_cameras
-from skinfree.render.encoding import PositionEncoding, encode_normals, vertex_normals
-from skinfree.render.normalize import to_body_frame
+from skinfree.render.encoding import PositionEncoding, encode_normals
 from skinfree.render.raster import TemplateRaster, mesh_fingerprint, rasterize_template
 from skinfree.render.renderer import AttributeRenderer
 

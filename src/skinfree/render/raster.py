@@ -144,7 +144,7 @@ class TemplateRaster:
     def _taps(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if self.vertices is None:
             raise SkinfreeError("this template raster has no vertices (rebuild it with rasterize_template)")
-        from skinfree.render.encoding import vertex_normals
+        from skinfree.geometry.mesh import vertex_normals
 
         v = self.vertices.to(torch.float64)
         nrm = vertex_normals(v, self.faces)

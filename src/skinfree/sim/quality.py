@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinfree.fusion.sdf import BodySDF
+from skinfree.geometry.sdf import BodySDF
 
 
 def edge_stretch(vertices: np.ndarray, edges: np.ndarray, rest_lengths: np.ndarray) -> np.ndarray:

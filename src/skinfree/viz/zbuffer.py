@@ -12,6 +12,7 @@ import math
 import numpy as np
 import torch
 
+from skinfree.geometry import mesh
 from skinfree.render.raster import pixel_spans
 from skinfree.viz.meshplot import VIEWS
 
@@ -114,12 +115,7 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, height: int,
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(N, 3) float32 unit area-weighted vertex normals ((0, 0, 1) for vertices on no triangle)."""
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.stack([np.bincount(f.ravel(), np.repeat(fn[:, k], 3), minlength=len(v)) for k in range(3)], 1)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.where(norm > 1e-20, n / np.maximum(norm, 1e-30), np.array([0.0, 0.0, 1.0]))
+    n = mesh.vertex_normals(np.asarray(vertices, np.float64), faces, eps=1e-20, default=(0.0, 0.0, 1.0))
     return n.astype(np.float32)
 
 

@@ -258,7 +258,7 @@ def clip_quality(body, poses: np.ndarray, root: np.ndarray, shape: np.ndarray, g
                  template: GarmentTemplate) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
     """Posed body vertices (T, V, 3) and the per-frame quality figures a simulation records (each (T,)):
     ``inside_fraction``, ``max_depth_m`` and ``max_stretch`` (edge length over the template's)."""
-    from skinfree.fusion.sdf import BodySDF
+    from skinfree.geometry.sdf import BodySDF
     from skinfree.sim.quality import frame_quality
 
     bv = body.forward(torch.from_numpy(poses), torch.from_numpy(root), shape).vertices

@@ -1,4 +1,4 @@
-"""Express garment and body vertices in the frame of the body's global rotation and translation.
+"""The body frame: express garment and body vertices in the frame of the body's global rotation and translation.
 
 The paper normalises "deformed garment and posed body vertices with the global rotation and translation
 from the human pose" (implementation details), so images do not change when the whole body moves or turns.
