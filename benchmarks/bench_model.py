@@ -1,7 +1,7 @@
 """Transfer-network speed on this CPU: training samples/s, inference ms per frame, FLOPs, matmul ratio.
 
-A frame is V=2 views through both networks (f_p and f_n). Inference uses the Predictor, so the garment
-template is encoded once per garment, not per frame. Achieved FLOP/s are compared with the machine's
+A frame is V=2 views through both networks (f_p and f_n). Inference uses the TransferPredictor, so the
+garment template is encoded once per garment, not per frame. Achieved FLOP/s are compared with the machine's
 fp32 matmul rate measured in the same run, on the same thread count.
 
     .venv/bin/python benchmarks/bench_model.py            # CPU default and paper configs
@@ -16,7 +16,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from skinfree.model import Predictor, TransferNet, masked_l1, predict_views
+from skinfree.model import TransferNet, TransferPredictor, masked_l1, predict_views
 from skinfree.train.config import make_train_config
 from skinfree.train.trainer import lr_at
 
@@ -81,9 +81,9 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
         step(i)
     dt = (time.perf_counter() - t0) / steps
     train_sps = bs / dt
-    # inference: both networks through the Predictor (template tokens cached per garment)
+    # inference: both networks through the TransferPredictor (template tokens cached per garment)
     nets = {"pos": net.eval(), "nrm": TransferNet(cfg.model, load_pretrained=False).eval()}
-    pr = Predictor(nets, cfg)
+    pr = TransferPredictor(nets, cfg)
     tmpl = {m: torch.rand(2, 3, s, s) for m in nets}
     body = {m: torch.rand(frames, 2, 3, s, s) for m in nets}
     pr.predict("shirt", tmpl, body)

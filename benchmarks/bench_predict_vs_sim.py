@@ -28,7 +28,7 @@ def _predictor(a, ds):
     if a.run:
         return GarmentPredictor(a.run, a.data, fusion), f"trained run {a.run}"
     from skinfree.model.network import TransferNet
-    from skinfree.model.predictor import Predictor
+    from skinfree.model.predictor import TransferPredictor
     from skinfree.render.encoding import PositionEncoding
     from skinfree.render.image_dataset import RenderCache
     from skinfree.train.config import make_train_config
@@ -53,7 +53,7 @@ def _predictor(a, ds):
                 shape = (max(4, cfg.model.base_components + 1), 2, 3, size, size)
                 net.ridge.fit(name, torch.rand(shape, generator=g), torch.rand(shape, generator=g),
                               torch.ones(2, 1, size, size))
-    gp.net = Predictor(nets, cfg)
+    gp.net = TransferPredictor(nets, cfg)
     gp.templates = ds.template_names
     base = f", ridge base ({cfg.model.base_components} components, fitted to noise)" if cfg.model.base == "ridge" else ""
     return gp, f"untrained {a.config} networks at {size} px{base}"
@@ -98,7 +98,7 @@ def main() -> int:
     from skinfree.data.dataset import GarmentDataset
     from skinfree.data.generate import clip_motion, collision_faces, motion_record
     from skinfree.errors import SkinfreeError
-    from skinfree.render.normalize import to_body_frame
+    from skinfree.geometry.frames import to_body_frame
     from skinfree.sim.cloth import SimConfig, simulate
     from skinfree.threads import set_threads
 

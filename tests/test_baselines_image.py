@@ -15,8 +15,8 @@ from skinfree.baselines.image_base import ImageVariantConfig, render_pair
 from skinfree.baselines.image_lbs import ITLBSBaseline, LBSITBaseline
 from skinfree.errors import SkinfreeError
 from skinfree.fusion.fuse import Fuser, FusionConfig
+from skinfree.geometry.frames import from_body_frame, to_body_frame
 from skinfree.render.encoding import decode_normals
-from skinfree.render.normalize import from_body_frame, to_body_frame
 from skinfree.render.renderer import AttributeRenderer
 
 pytest.importorskip("xatlas")  # auto_uv needs it (an optional dependency); the rest does not
@@ -166,7 +166,7 @@ def test_network_ablation_configs_build():
 
 
 def test_interrupted_retrain_leaves_no_stale_marker(tiny_dataset, tmp_path, monkeypatch):
-    import skinfree.train.trainer as trainer
+    import skinfree.train.run as train_run
 
     out = tmp_path / "it"
     out.mkdir()
@@ -175,7 +175,7 @@ def test_interrupted_retrain_leaves_no_stale_marker(tiny_dataset, tmp_path, monk
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(trainer, "train", interrupted)
+    monkeypatch.setattr(train_run, "train_frames", interrupted)
     cfg = {"train_overrides": _TINY_TRAIN}
     with pytest.raises(KeyboardInterrupt):
         get_baseline("it_lbs")().fit(tiny_dataset, "tshirt", cfg, out, progress=False)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from skinfree.errors import SkinfreeError
-from skinfree.model import (DecoderConfig, EncoderConfig, ModelConfig, Predictor, RefineConfig, TransferNet,
+from skinfree.model import (DecoderConfig, EncoderConfig, ModelConfig, RefineConfig, TransferNet, TransferPredictor,
                             masked_l1, predict_views)
 from skinfree.model.encoder import ViTEncoder, build_encoder
 
@@ -228,7 +228,7 @@ def test_predictor_caches_template_features():
     for n in nets.values():
         torch.nn.init.normal_(n.decoder.out.weight, std=0.1)
     ref = copy.deepcopy(nets)
-    pred = Predictor(nets)
+    pred = TransferPredictor(nets)
     calls = []
     for m, n in nets.items():
         orig = n.encode_garment

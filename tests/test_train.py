@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from skinfree.errors import SkinfreeError
-from skinfree.model import predict_views
-from skinfree.train import Predictor, TrainingInterrupted, evaluate, load_run, make_train_config, train
+from skinfree.model import TransferPredictor, predict_views
+from skinfree.train import TrainingInterrupted, evaluate_network, load_run, make_train_config, train
 from skinfree.train.checkpoint import load_checkpoint, load_model_state, save_checkpoint
 from skinfree.train.data import SampleSchedule, collate
 from skinfree.train.synthetic import SyntheticFrames
@@ -43,11 +43,11 @@ def test_training_beats_copy_baseline_on_two_garments(tmp_path):
     assert hist[-1]["step"] == 120 and hist[-1]["mae"] < 0.7 * hist[-1]["baseline_mae"]
     for g in garments:  # one network, both garments improve
         sub = torch.utils.data.Subset(va, [i for i in range(len(va)) if va[i]["template"] == g])
-        res = evaluate(models["pos"], sub, "pos")
+        res = evaluate_network(models["pos"], sub, "pos")
         assert res["mae"] < 0.7 * res["baseline_mae"], (g, res)
-    # The Predictor (template features cached per garment) gives the same images as the network.
+    # The TransferPredictor (template features cached per garment) gives the same images as the network.
     batch = collate([va[i] for i in range(6)])
-    out = Predictor(models, saved).predict_batch(batch)["pos"]
+    out = TransferPredictor(models, saved).predict_batch(batch)["pos"]
     direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"])
     assert torch.allclose(out, direct, atol=1e-5)
 
@@ -199,12 +199,12 @@ def test_sample_schedule_is_resumable_and_splits_over_ranks():
     assert [again.local_batch(1, r, 2) for r in (0, 1)] == [steps[1][:2], steps[1][2:]]
 
 
-def test_train_cli_on_rendered_frames(tiny_dataset_dir, tmp_path):
-    from skinfree.train import train_cli
+def test_train_run_on_rendered_frames(tiny_dataset_dir, tmp_path):
+    from skinfree.train import train_run
 
     over = [o for o in TINY if not o.startswith("model.image_size")] + [
         "model.image_size=32", "iterations=4", "val_every=4", "ckpt_every=4", "data.val_max_frames=4"]
-    run = train_cli(None, tiny_dataset_dir, tmp_path / "run", over, resume=False, modality="both")
+    run = train_run(tmp_path / "run", tiny_dataset_dir, None, over, resume=False, modality="both")
     models, cfg = load_run(run)
     assert set(models) == {"pos", "nrm"} and cfg.model.image_size == 32
     for m in ("pos", "nrm"):
@@ -212,10 +212,10 @@ def test_train_cli_on_rendered_frames(tiny_dataset_dir, tmp_path):
         assert h[-1]["frames"] == 4 and h[-1]["baseline_mae"] > 0 and h[-1]["mae"] > 0
     assert (run / "tb" / "pos").is_dir() and (run / "tb" / "nrm").is_dir()
     # Resuming a finished run with more iterations continues it; a wrong data resolution is refused.
-    train_cli(None, tiny_dataset_dir, run, ["iterations=5"], resume=True, modality="pos")
+    train_run(run, tiny_dataset_dir, None, ["iterations=5"], resume=True, modality="pos")
     assert load_checkpoint(run / "pos", with_optim=False)[2]["step"] == 5
     with pytest.raises(SkinfreeError, match="model.image_size changed"):
-        train_cli(None, tiny_dataset_dir, run, ["model.image_size=64"], resume=True, modality="pos")
+        train_run(run, tiny_dataset_dir, None, ["model.image_size=64"], resume=True, modality="pos")
 
 
 # -- the ridge base (model.base: ridge) -----------------------------------------------------------------
@@ -269,7 +269,7 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path)
     assert saved.model.base == "ridge" and models["pos"].ridge.garments == list(garments)
     hist = load_checkpoint(run / "pos", with_optim=False)[2]["history"]
     assert hist[-1]["mae"] < hist[-1]["baseline_mae"]
-    out = Predictor(models, saved).predict_batch(batch)["pos"]
+    out = TransferPredictor(models, saved).predict_batch(batch)["pos"]
     direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"])
     assert torch.allclose(out, direct, atol=1e-5)
     with pytest.raises(SkinfreeError, match="base"):

@@ -40,8 +40,9 @@ from skinfree.baselines.base import (
 from skinfree.config import config_from_dict, config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_write_text
-from skinfree.render.encoding import PositionEncoding, decode_normals, encode_normals, vertex_normals
+from skinfree.render.encoding import PositionEncoding, decode_normals, encode_normals
 
 RUN = "run"
 _RUN_DIGEST = ".baseline_digest"
@@ -154,8 +155,8 @@ class ImageBaseline(TorchBaseline):
         """Train f_p and f_n of this variant on the train split of ``template``; save to ``out_dir``."""
         from skinfree.train.checkpoint import has_checkpoint
         from skinfree.train.config import identity_dict
-        from skinfree.train.data import evenly_spaced
-        from skinfree.train.trainer import train
+        from skinfree.train.run import train_frames
+        from skinfree.train.trainer import prepare_run
 
         cfg = resolve_config(ImageVariantConfig, config)
         tcfg = cfg.train_cfg()
@@ -180,8 +181,7 @@ class ImageBaseline(TorchBaseline):
         val_ds = None
         if val_ids:
             self._clips.update({c.clip_id: c for c in prepare_clips(dataset, template, tcfg.data.val_split)})
-            val_ds = evenly_spaced(FrameItems(self, val_ids), tcfg.data.val_max_frames)
-        train_ds = evenly_spaced(train_ds, tcfg.data.train_max_frames)
+            val_ds = FrameItems(self, val_ids)
         run = out_dir / RUN
         stamp = run / _RUN_DIGEST
         resume = stamp.exists() and stamp.read_text().strip() == digest and has_checkpoint(run / "pos")
@@ -189,7 +189,7 @@ class ImageBaseline(TorchBaseline):
             shutil.rmtree(run)  # our own folder, from another config or a run that never checkpointed
         run.mkdir(parents=True, exist_ok=True)
         atomic_write_text(stamp, digest)
-        train(tcfg, train_ds, val_ds, run, "both", resume=resume, quiet=not progress)
+        train_frames(prepare_run(run, tcfg, resume), train_ds, val_ds, run, "both", resume=resume, quiet=not progress)
         self.meta = {**template_meta(self.template), "body": self.body.name, "digest": digest,
                      "dataset": str(dataset.root.resolve()), "image_size": tcfg.model.image_size,
                      "fov_deg": self.cache.fov_deg, "margin": self.cache.margin, "encoding": self.enc.to_dict(),

@@ -1,12 +1,12 @@
 """Prediction for new motions: pose the body, render its images, transfer with f_p and f_n, fuse, un-normalise.
 
 A trained run folder records which dataset (templates, rasters, position encoding) it was trained on in
-``RUN/dataset.json``; prediction reuses exactly those, so images decode with the encoding the networks saw.
+``RUN/dataset.json`` (:mod:`skinfree.train.run`); prediction reuses exactly those, so images decode with the
+encoding the networks saw.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,39 +14,8 @@ import numpy as np
 import torch
 
 from skinfree.errors import SkinfreeError
-from skinfree.io import atomic_write_json, read_json
-
-RUN_DATA_FILE = "dataset.json"
-
-
-def record_run_dataset(run_dir: str | os.PathLike, dataset_dir: str | os.PathLike, image_size: int,
-                       encoding=None) -> None:
-    """Write ``RUN/dataset.json``: the dataset, resolution, camera framing and position encoding of a run.
-
-    Pass the training images' ``encoding`` (:class:`~skinfree.render.encoding.PositionEncoding`) when clips
-    may still be finishing: the dataset's own encoding follows its finished clips.
-    """
-    from skinfree.render.image_dataset import RenderCache
-
-    cache = RenderCache(dataset_dir, image_size, encoding=encoding)
-    atomic_write_json(Path(run_dir) / RUN_DATA_FILE, {
-        "dataset": str(Path(dataset_dir).resolve()),
-        "image_size": int(image_size),
-        "fov_deg": cache.fov_deg,
-        "margin": cache.margin,
-        "encoding": cache.encoding().to_dict(),
-        "templates": cache.dataset.template_names,
-    })
-
-
-def run_templates(run_dir: str | os.PathLike) -> list[str] | None:
-    """The garments a training run was restricted to (``data.templates``); None: all of its dataset."""
-    p = Path(run_dir) / "config.json"
-    if not p.exists():
-        return None
-    t = (read_json(p).get("data") or {}).get("templates")
-    return list(t) if t else None
-
+from skinfree.io import read_json
+from skinfree.train.run import RUN_DATA_FILE, run_templates
 
 @dataclass
 class Prediction:
@@ -80,7 +49,8 @@ class GarmentPredictor:
 
     def __init__(self, run_dir, dataset_dir=None, fusion=None, device: str = "cpu") -> None:
         from skinfree.fusion.fuse import FusionConfig
-        from skinfree.model.predictor import Predictor
+        from skinfree.model.predictor import TransferPredictor
+        from skinfree.train.checkpoint import load_run
         from skinfree.render.encoding import PositionEncoding
         from skinfree.render.image_dataset import RenderCache
 
@@ -90,7 +60,7 @@ class GarmentPredictor:
             raise SkinfreeError(f"{run} does not record its dataset ({RUN_DATA_FILE}); was it made by skinfree train?")
         meta = read_json(meta_path)
         self.run = run
-        self.net = Predictor.from_run(run, device)
+        self.net = TransferPredictor(*load_run(run, device), device)
         missing = {"pos", "nrm"} - set(self.net.modalities)
         if missing:
             raise SkinfreeError(f"{run} has no trained {sorted(missing)[0]!r} network; train both before predicting")
@@ -151,7 +121,7 @@ class GarmentPredictor:
         from tqdm import tqdm
 
         from skinfree.body import get_body
-        from skinfree.render.normalize import from_body_frame, to_body_frame
+        from skinfree.geometry.frames import from_body_frame, to_body_frame
 
         if template not in self.dataset.template_names:
             raise SkinfreeError(f"the run's dataset has no garment {template!r} (has: {self.dataset.template_names})")

@@ -3,16 +3,16 @@
 from skinfree.model.config import DecoderConfig, EncoderConfig, ModelConfig, RefineConfig
 from skinfree.model.loss import masked_l1, masked_mae_sums
 from skinfree.model.network import MODALITIES, TransferNet, fold_views, predict_views, unfold_views
-from skinfree.model.predictor import Predictor
+from skinfree.model.predictor import TransferPredictor
 
 __all__ = [
     "MODALITIES",
     "DecoderConfig",
     "EncoderConfig",
     "ModelConfig",
-    "Predictor",
     "RefineConfig",
     "TransferNet",
+    "TransferPredictor",
     "fold_views",
     "masked_l1",
     "masked_mae_sums",

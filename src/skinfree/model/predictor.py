@@ -1,8 +1,8 @@
-"""Inference with trained transfer networks; garment-template features are computed once per garment."""
+"""Image-level inference with trained transfer networks (body images -> garment images); garment-template
+features are computed once per garment. Loading a run folder is :func:`skinfree.train.checkpoint.load_run`."""
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import torch
@@ -11,7 +11,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.model.network import TransferNet, fold_views, unfold_views
 
 
-class Predictor:
+class TransferPredictor:
     """Maps batches of posed-body images to predicted garment images with f_p and/or f_n.
 
     The template images of a garment never change, so their encoder tokens are cached under the
@@ -26,19 +26,11 @@ class Predictor:
     def __init__(self, models: dict[str, TransferNet], config: Any = None, device: str | torch.device = "cpu"
                  ) -> None:
         if not models:
-            raise SkinfreeError("a Predictor needs at least one network")
+            raise SkinfreeError("a TransferPredictor needs at least one network")
         self.device = torch.device(device)
         self.models = {m: net.to(self.device).eval() for m, net in models.items()}
         self.config = config
         self._cache: dict[tuple[str, str], tuple[torch.Tensor, torch.Tensor]] = {}
-
-    @classmethod
-    def from_run(cls, run_dir: str | os.PathLike, device: str | torch.device = "cpu") -> "Predictor":
-        """Load the networks of a run folder written by ``skinfree train``."""
-        from skinfree.train.checkpoint import load_run
-
-        models, cfg = load_run(run_dir, device)
-        return cls(models, cfg, device)  # type: ignore[arg-type]
 
     @property
     def modalities(self) -> tuple[str, ...]:

@@ -1,20 +1,19 @@
 """Training the transfer networks: configs, data order, checkpoints, the loop, DDP."""
 
-from skinfree.model.predictor import Predictor
 from skinfree.train.checkpoint import load_run
 from skinfree.train.config import DataConfig, OptimConfig, TrainConfig, make_train_config, paper_config
-from skinfree.train.trainer import TrainingInterrupted, evaluate, train, train_cli
+from skinfree.train.run import train_run
+from skinfree.train.trainer import TrainingInterrupted, evaluate_network, train
 
 __all__ = [
     "DataConfig",
     "OptimConfig",
-    "Predictor",
     "TrainConfig",
     "TrainingInterrupted",
-    "evaluate",
+    "evaluate_network",
     "load_run",
     "make_train_config",
     "paper_config",
     "train",
-    "train_cli",
+    "train_run",
 ]

@@ -27,9 +27,8 @@ from skinfree.errors import SkinfreeError
 from skinfree.model.loss import masked_l1, masked_mae_sums
 from skinfree.model.network import MODALITIES, TransferNet, predict_views
 from skinfree.train.checkpoint import has_checkpoint, load_checkpoint, load_weights_into, save_checkpoint
-from skinfree.train.config import RESUMABLE_KEYS, TrainConfig, config_differences, make_train_config
-from skinfree.train.data import (CachedModality, SampleSchedule, build_frame_datasets, check_item, collate,
-                                 evenly_spaced, modality_keys)
+from skinfree.train.config import RESUMABLE_KEYS, TrainConfig, config_differences
+from skinfree.train.data import CachedModality, SampleSchedule, check_item, collate, modality_keys
 
 log = logging.getLogger("skinfree.train")
 
@@ -140,8 +139,8 @@ def _autocast(cfg: TrainConfig, device: torch.device):
 
 
 @torch.no_grad()
-def evaluate(net: TransferNet, ds: Dataset, modality: str, batch_size: int = 8,
-             device: torch.device | str = "cpu", dist: DistInfo | None = None) -> dict[str, float]:
+def evaluate_network(net: TransferNet, ds: Dataset, modality: str, batch_size: int = 8,
+                     device: torch.device | str = "cpu", dist: DistInfo | None = None) -> dict[str, float]:
     """Masked L1 of ``net`` and of the copy-the-template baseline over ``ds``.
 
     Returns:
@@ -301,7 +300,7 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
     def validate() -> None:
         if val_ds is None:
             return
-        res = evaluate(net, val_ds, modality, max(1, cfg.batch_size // dist.world), device, dist)
+        res = evaluate_network(net, val_ds, modality, max(1, cfg.batch_size // dist.world), device, dist)
         res["step"] = step
         state["history"].append(res)
         if writer is not None:
@@ -381,7 +380,8 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
 
 # --------------------------------------------------------------------------------------------------
 # whole runs
-def _modalities(modality: str) -> tuple[str, ...]:
+def check_modality(modality: str) -> tuple[str, ...]:
+    """The networks ``modality`` names: ``("pos",)``, ``("nrm",)`` or both; refuses anything else."""
     if modality == "both":
         return MODALITIES
     if modality not in MODALITIES:
@@ -415,17 +415,28 @@ def prepare_run(run_dir: str | os.PathLike, cfg: TrainConfig | None, resume: boo
     return cfg
 
 
-def train(cfg: TrainConfig, train_ds: Dataset, val_ds: Dataset | None, out_dir: str | os.PathLike,
+def train(cfg: TrainConfig | None, train_ds: Dataset, val_ds: Dataset | None, out_dir: str | os.PathLike,
           modality: str = "both", resume: bool = False, quiet: bool = False,
           on_step: Callable[[str, int], None] | None = None) -> Path:
     """Train f_p and/or f_n on the given datasets into run folder ``out_dir``; returns it.
 
     Works alone or under ``torchrun`` (DistributedDataParallel). ``resume`` continues from the
-    checkpoints in ``out_dir`` exactly (same weights as an uninterrupted run).
+    checkpoints in ``out_dir`` exactly (same weights as an uninterrupted run); ``cfg`` None resumes with
+    the run's saved config. The frame datasets are used as given (see :mod:`skinfree.train.run` for the
+    recipe that builds and caps them).
     """
+    check_modality(modality)
+    cfg = prepare_run(out_dir, cfg, resume)
+    return train_prepared(cfg, train_ds, val_ds, out_dir, modality=modality, resume=resume, quiet=quiet,
+                          on_step=on_step)
+
+
+def train_prepared(cfg: TrainConfig, train_ds: Dataset, val_ds: Dataset | None, out_dir: str | os.PathLike,
+                   modality: str = "both", resume: bool = False, quiet: bool = False,
+                   on_step: Callable[[str, int], None] | None = None) -> Path:
+    """:func:`train` with ``cfg`` already decided by :func:`prepare_run` (saved, then trained)."""
     run = Path(out_dir)
-    mods = _modalities(modality)
-    cfg = prepare_run(run, cfg, resume)
+    mods = check_modality(modality)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     dist = setup_distributed(cfg.device)
@@ -443,35 +454,11 @@ def train(cfg: TrainConfig, train_ds: Dataset, val_ds: Dataset | None, out_dir: 
     return run
 
 
-def _ensure_logging() -> None:
+def ensure_logging() -> None:
+    """Print the ``skinfree`` loggers' INFO lines when nothing else configured logging."""
     lg = logging.getLogger("skinfree")
     if not lg.handlers and not logging.getLogger().handlers:
         h = logging.StreamHandler()
         h.setFormatter(logging.Formatter("%(message)s"))
         lg.addHandler(h)
         lg.setLevel(logging.INFO)
-
-
-def train_cli(config_path: str | os.PathLike | None, data_dir: str | os.PathLike, out_dir: str | os.PathLike,
-              overrides: Sequence[str] = (), resume: bool = False, modality: str = "both") -> Path:
-    """``skinfree train``: train on the dataset folder ``data_dir`` into run folder ``out_dir``.
-
-    Args:
-        config_path: YAML file or preset name (``cpu``, ``paper``); None: the CPU default, or the run's
-            saved config when resuming.
-        overrides: ``"a.b=value"`` strings applied on top of the config.
-        resume: continue the run in ``out_dir`` from its checkpoints.
-        modality: ``"pos"``, ``"nrm"`` or ``"both"``.
-    """
-    _ensure_logging()
-    _modalities(modality)
-    cfg = None
-    if config_path is not None or not resume:
-        cfg = make_train_config(config_path, list(overrides))
-    cfg = prepare_run(out_dir, cfg, resume, overrides)
-    train_ds, val_ds = build_frame_datasets(data_dir, cfg.model.image_size, cfg.data.val_split,
-                                           cfg.data.templates)
-    train_ds = evenly_spaced(train_ds, cfg.data.train_max_frames)
-    if val_ds is not None:
-        val_ds = evenly_spaced(val_ds, cfg.data.val_max_frames)
-    return train(cfg, train_ds, val_ds, out_dir, modality=modality, resume=resume)
