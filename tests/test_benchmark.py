@@ -11,7 +11,7 @@ _TRAIN = ["batch_size=2", "data.train_max_frames=4", "data.val_split=null", "ckp
 
 
 def _cfg(data, iterations=3, fusion_ablation=True):
-    from skinfree.eval.benchmark import BenchmarkConfig
+    from skinfree.pipeline.benchmark import BenchmarkConfig
 
     return BenchmarkConfig(data=str(data), methods=["ours", "lbs", "mlp3d"], iterations=iterations,
                            train_overrides=list(_TRAIN), baseline_overrides=["lbs.steps=30", "mlp3d.steps=30"],
@@ -19,8 +19,8 @@ def _cfg(data, iterations=3, fusion_ablation=True):
 
 
 def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
-    from skinfree.eval.benchmark import run_benchmark
-    from skinfree.eval.runner import prediction_path
+    from skinfree.pipeline.benchmark import run_benchmark
+    from skinfree.eval.methods import prediction_path
 
     out = tmp_path / "bench"
     s = run_benchmark(out, _cfg(tiny_dataset_dir), jobs=1, threads=1, progress=False)
@@ -60,7 +60,7 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
 
 
 def test_benchmark_refuses_bad_settings(tmp_path, tiny_dataset_dir):
-    from skinfree.eval.benchmark import BenchmarkConfig, run_benchmark
+    from skinfree.pipeline.benchmark import BenchmarkConfig, run_benchmark
 
     with pytest.raises(SkinfreeError, match="unknown benchmark method"):
         run_benchmark(tmp_path, BenchmarkConfig(data=str(tiny_dataset_dir), methods=["nope"]), progress=False)
@@ -74,7 +74,7 @@ def test_benchmark_refuses_bad_settings(tmp_path, tiny_dataset_dir):
 def test_evaluate_merges_one_folder_per_garment(tmp_path):
     from pathlib import Path
 
-    from skinfree.eval.runner import Method, merge_methods
+    from skinfree.eval.methods import Method, merge_methods
 
     a = Method("lbs", "baseline", Path("a"), "lbs", templates=["tshirt"])
     b = Method("lbs", "baseline", Path("b"), "lbs", templates=["dress"])
@@ -99,7 +99,7 @@ def test_training_data_restricted_to_garments(tiny_dataset_dir):
 
 def test_prediction_fingerprint_follows_model_and_fusion_settings(tmp_path, monkeypatch):
     """Cached predictions are redone when the model or the fusion settings behind them change."""
-    from skinfree.eval.benchmark import fingerprint
+    from skinfree.pipeline.benchmark import fingerprint
     from skinfree.fusion.fuse import PRESETS
 
     folder = tmp_path / "lbs"

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from skinfree.errors import SkinfreeError
-from skinfree.viz.export import export_glb, export_obj, export_ply, export_sequence_cli
+from skinfree.viz.export import export_glb, export_obj, export_ply, export_sequence
 from skinfree.viz.sequence import GarmentSequence
 from skinfree.viz.video import render_comparison_frames, render_comparison_video
 from skinfree.viz.zbuffer import OrthoView, rasterize
@@ -259,23 +259,23 @@ def test_ortho_view_culls_only_back_faces():
 
 
 # -- CLI entry ---------------------------------------------------------------------------------------------------
-def test_export_sequence_cli(tmp_path):
+def test_export_sequence(tmp_path):
     src = _wobble().save(tmp_path / "run" / "pred.npz")
-    objs = export_sequence_cli(src, "obj", progress=False)
+    objs = export_sequence(src, "obj", progress=False)
     assert len(objs) == T and objs[0].parent == tmp_path / "run" / "pred_obj"
-    (glb,) = export_sequence_cli(src, "GLB", progress=False)
+    (glb,) = export_sequence(src, "GLB", progress=False)
     assert glb == tmp_path / "run" / "pred.glb" and len(trimesh.load(glb).geometry) == T
-    (gif,) = export_sequence_cli(src, "gif", tmp_path, progress=False)
+    (gif,) = export_sequence(src, "gif", tmp_path, progress=False)
     assert gif == tmp_path / "pred.gif" and gif.exists()
     with pytest.raises(SkinfreeError, match="unknown export format"):
-        export_sequence_cli(src, "fbx")
+        export_sequence(src, "fbx")
     with pytest.raises(SkinfreeError, match=r"does not end in \.glb"):
-        export_sequence_cli(src, "glb", tmp_path / "x.mp4")
+        export_sequence(src, "glb", tmp_path / "x.mp4")
     with pytest.raises(SkinfreeError, match="does not exist"):
-        export_sequence_cli(tmp_path / "nope.npz", "glb")
+        export_sequence(tmp_path / "nope.npz", "glb")
     with pytest.raises(SkinfreeError, match="fps"):
-        export_sequence_cli(src, "glb", tmp_path / "y.glb", fps=-1)
-    (fast,) = export_sequence_cli(src, "glb", tmp_path / "fast.glb", fps=25)
+        export_sequence(src, "glb", tmp_path / "y.glb", fps=-1)
+    (fast,) = export_sequence(src, "glb", tmp_path / "fast.glb", fps=25)
     assert trimesh.load(fast).metadata["fps"] == 25.0
 
 

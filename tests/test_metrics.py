@@ -110,7 +110,9 @@ def test_report_breaks_figures_down_by_procedural_and_mocap_clips(tmp_path):
     from pathlib import Path
     from types import SimpleNamespace
 
-    from skinfree.eval.runner import Method, clip_source, write_report
+    from skinfree.eval.evaluate import clip_source
+    from skinfree.eval.methods import Method
+    from skinfree.viz.report import write_report
 
     planned = {"t__s0__walk_07": {"kind": "walk"}, "t__s0__131_01_walk@2-4": {"kind": "mocap"},
                "t__s0__mine@0-2": {"kind": "file"}}

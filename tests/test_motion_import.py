@@ -350,7 +350,7 @@ def test_cli_bad_input_exits_2_and_writes_nothing(body, tmp_path, capsys):
 
 
 def test_predict_resolve_motion_accepts_mocap(body):
-    from skinfree.cli_ext import resolve_motion
+    from skinfree.pipeline.predict import resolve_motion
 
     m, gt, shape, tpl = resolve_motion("131_01_walk", None, body, 60, 30.0)
     assert m.bone_names == body.bone_names and gt is None and m.num_frames == 60  # --frames is honoured

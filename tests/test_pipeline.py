@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def test_demo_pipeline_tiny(tmp_path, tiny_dataset_dir):
-    from skinfree.demo import run_demo
+    from skinfree.pipeline.demo import run_demo
 
     out = tmp_path / "demo"
     # reuse the session's simulated tiny clips (generation resumes: nothing left to simulate)

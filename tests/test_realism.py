@@ -180,13 +180,13 @@ def test_update_realism_skips_garments_without_clips(tiny_dataset_dir, tmp_path)
 
 def test_data_info_prints_and_stores_realism(tiny_dataset_dir, tmp_path, capsys):
     from skinfree.cli import main
-    from skinfree.data.info import format_summary, summarize
+    from skinfree.data.info import format_dataset_summary, summarize
 
     root, _ = _copy(tiny_dataset_dir, tmp_path)
     s = summarize(root)  # computed on the fly, and stored
     assert s["realism"]["tshirt"]["clips"] == 2
     assert "realism" in json.loads((root / "manifest.json").read_text())
-    text = format_summary(s)
+    text = format_dataset_summary(s)
     assert "realism" in text and "skin res" in text and "torso" in text
     assert main(["data", "info", str(root), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["realism"] == s["realism"]

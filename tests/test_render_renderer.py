@@ -9,18 +9,20 @@ import trimesh
 
 from render_testutil import body_garment
 from skinfree.errors import SkinfreeError
+from skinfree.geometry import (
+    directions_from_body_frame,
+    directions_to_body_frame,
+    from_body_frame,
+    to_body_frame,
+    vertex_normals,
+)
 from skinfree.render import (
     AttributeRenderer,
     PositionEncoding,
     decode_normals,
-    directions_from_body_frame,
-    directions_to_body_frame,
     encode_normals,
-    from_body_frame,
     front_back_cameras,
     rasterize_template,
-    to_body_frame,
-    vertex_normals,
 )
 
 

@@ -57,8 +57,8 @@ def test_demo_and_benchmark_honour_threads(tmp_path, monkeypatch):
         seen["benchmark"] = threads
         raise SystemExit(0)
 
-    monkeypatch.setattr("skinfree.demo.run_demo", fake_demo)
-    monkeypatch.setattr("skinfree.eval.benchmark.run_benchmark", fake_benchmark)
+    monkeypatch.setattr("skinfree.pipeline.demo.run_demo", fake_demo)
+    monkeypatch.setattr("skinfree.pipeline.benchmark.run_benchmark", fake_benchmark)
     torch.set_num_threads(2)
     with pytest.raises(SystemExit):
         main(["demo", "--out", str(tmp_path / "d"), "--threads", "1"])

@@ -223,7 +223,7 @@ def test_inputs_a_user_points_at(tmp_path):
 def test_evaluation_folder(tmp_path, monkeypatch):
     """An evaluation (metrics.json + cached predictions): ground truth and body from the dataset clip, ours
     beside the clip's best baseline; a demo folder holding it in report/ and one cached prediction work too."""
-    from skinfree.eval.runner import prediction_path
+    from skinfree.eval.methods import prediction_path
     from skinfree.viz import viewer as viewer_mod
 
     ours, other = _sequences()

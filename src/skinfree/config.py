@@ -186,18 +186,27 @@ def load_config(cls: type[T], yaml_path: str | os.PathLike | None = None,
     """
     data = config_to_dict(cls())
     if yaml_path is not None:
-        path = Path(yaml_path)
-        if not path.is_file():
-            raise SkinfreeError(f"config file {path} does not exist")
-        try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise SkinfreeError(f"config file {path} is not valid YAML ({str(e).splitlines()[0]})") from None
-        if not isinstance(loaded, dict):
-            raise SkinfreeError(f"config file {path} must hold a mapping of keys")
-        _merge(data, loaded, cls, "")
+        _merge(data, read_yaml_mapping(yaml_path), cls, "")
     apply_overrides(data, list(overrides))
     return config_from_dict(cls, data)
+
+
+def read_yaml_mapping(path: str | os.PathLike, what: str = "config file") -> dict:
+    """The mapping a YAML (or JSON) file holds (empty file: ``{}``).
+
+    Raises:
+        SkinfreeError: the file is missing, not valid YAML, or holds something other than a mapping.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SkinfreeError(f"{what} {path} does not exist")
+    try:
+        loaded = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise SkinfreeError(f"{what} {path} is not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(loaded, dict):
+        raise SkinfreeError(f"{what} {path} must hold a mapping of keys")
+    return loaded
 
 
 def _merge(dst: dict, src: dict, cls: Any, prefix: str) -> None:
@@ -235,5 +244,6 @@ __all__ = [
     "config_to_dict",
     "load_config",
     "read_config",
+    "read_yaml_mapping",
     "save_config",
 ]

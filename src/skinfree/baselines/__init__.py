@@ -1,7 +1,7 @@
 """Baselines the paper compares against (skinning-based, direct 3D regressors, image-transfer variants).
 
 Use :func:`get_baseline` by name (``lbs``, ``mlp3d``, ``gcn3d``, ``it_lbs``, ``lbs_it``, ``auto_uv``), or the
-entry points :func:`fit_baseline_cli` / :func:`predict_baseline` / :func:`evaluate_baseline`. The network
+entry points :func:`fit_baseline` / :func:`predict_baseline`. The network
 ablations of the image-transfer model are training-config overrides: :data:`NETWORK_ABLATIONS`.
 """
 
@@ -9,8 +9,7 @@ from skinfree.baselines.ablations import NETWORK_ABLATIONS, ablation_overrides
 from skinfree.baselines.base import (
     Baseline,
     baseline_names,
-    evaluate_baseline,
-    fit_baseline_cli,
+    fit_baseline,
     get_baseline,
     load_any,
     predict_baseline,
@@ -21,8 +20,7 @@ __all__ = [
     "ablation_overrides",
     "Baseline",
     "baseline_names",
-    "evaluate_baseline",
-    "fit_baseline_cli",
+    "fit_baseline",
     "get_baseline",
     "load_any",
     "predict_baseline",

@@ -156,37 +156,6 @@ def check_motion(body: BodyModel, poses, root_translation, body_shape) -> tuple[
     return p, tr, s
 
 
-class CanonicalBody:
-    """The body at the canonical (zero) pose, per body shape, with garment templates carried onto each shape."""
-
-    def __init__(self, body: BodyModel, template: GarmentTemplate) -> None:
-        self.body = body
-        self.template = template
-        self._rest: dict[bytes, BodyOutput] = {}
-        self._tpl: dict[bytes, np.ndarray] = {}
-
-    def rest(self, shape: np.ndarray) -> BodyOutput:
-        """The body at zero pose for ``shape``: vertices (1, V, 3), bone transforms (1, J, 4, 4)..."""
-        key = np.asarray(shape, np.float32).tobytes()
-        if key not in self._rest:
-            self._rest[key] = self.body.forward(torch.zeros(1, len(self.body.bone_names), 3), None, shape)
-        return self._rest[key]
-
-    def template_vertices(self, shape: np.ndarray) -> np.ndarray:
-        """(N, 3) the template on ``shape`` at zero pose (refitted like the generator does for other shapes)."""
-        shape = np.asarray(shape, np.float32)
-        key = shape.tobytes()
-        if key not in self._tpl:
-            ts = self.template.body_shape
-            if ts is None or np.allclose(ts, shape, atol=1e-6):
-                self._tpl[key] = self.template.vertices
-            else:
-                from skinfree.data.generate import refit_template
-
-                self._tpl[key] = refit_template(self.template, self.body, shape).vertices
-        return self._tpl[key]
-
-
 def template_shape(template: GarmentTemplate, body: BodyModel) -> np.ndarray:
     """(S,) the body shape a template was fitted to (the body's average shape if it does not say)."""
     return template.body_shape if template.body_shape is not None else body.default_shape()
@@ -427,7 +396,7 @@ def clear_train_state(out_dir: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------- entry points
-def fit_baseline_cli(name: str, dataset_dir: str | os.PathLike, template: str, out_dir: str | os.PathLike,
+def fit_baseline(name: str, dataset_dir: str | os.PathLike, template: str, out_dir: str | os.PathLike,
                      config: dict | str | os.PathLike | None = None, overrides: list[str] | tuple[str, ...] = (),
                      progress: bool = True) -> Path:
     """Train baseline ``name`` on the train split of ``template`` in ``dataset_dir``; returns ``out_dir``.
@@ -471,31 +440,6 @@ def predict_baseline(out_dir: str | os.PathLike, poses: np.ndarray, root_transla
     return load_any(out_dir).predict(poses, root_translation, body_shape)
 
 
-def evaluate_baseline(out_dir: str | os.PathLike, dataset_dir: str | os.PathLike, split: str = "test",
-                      with_sted: bool = True) -> dict[str, Any]:
-    """Per-clip and mean RMSE / Hausdorff (mm) and STED of a trained baseline on ``split`` of a dataset."""
-    from skinfree.eval.metrics import hausdorff, rmse_clip, sted
-
-    model = load_any(out_dir)
-    ds = GarmentDataset(dataset_dir)
-    tname = model.meta["template"]
-    faces = ds.template(tname).faces
-    per: dict[str, dict[str, float]] = {}
-    for cid in ds.clip_ids(split=split, template=tname):
-        c = ds.load_clip(cid)
-        pred = model.predict(c.motion.poses, c.motion.root_translation, c.body_shape)
-        r = {"rmse_mm": rmse_clip(pred, c.garment_vertices),
-             "hausdorff_mm": float(hausdorff(pred, c.garment_vertices).mean())}
-        if with_sted:
-            r["sted"] = sted(pred, c.garment_vertices, faces=faces)
-        per[cid] = r
-    if not per:
-        raise SkinfreeError(f"dataset {dataset_dir} has no finished {split} clip of template {tname!r}")
-    keys = next(iter(per.values())).keys()
-    mean = {k: float(np.mean([v[k] for v in per.values()])) for k in keys}
-    return {"baseline": model.name, "split": split, "clips": per, "mean": mean}
-
-
 class TorchBaseline:
     """Shared plumbing of the baselines here: config, metadata, buffers, a network, save/load."""
 
@@ -526,15 +470,20 @@ class TorchBaseline:
         save_baseline(directory, self.name, self.config, self.meta, self.net, self.buffers)
 
     @classmethod
-    def load(cls, directory: str | os.PathLike):
-        """Read a baseline saved by :meth:`save`."""
+    def _read_saved(cls, directory: str | os.PathLike) -> tuple["TorchBaseline", dict | None]:
+        """A new instance with the config, meta and buffers saved in ``directory``, and the saved weights."""
         info, net_state, bufs = read_baseline(directory)
         if info["name"] != cls.name:
             raise SkinfreeError(f"{directory} holds baseline {info['name']!r}, not {cls.name!r}")
         obj = cls()
         obj.config = config_from_dict(cls.config_class, info["config"])
-        obj.meta = info["meta"]
-        obj.buffers = bufs
+        obj.meta, obj.buffers = info["meta"], bufs
+        return obj, net_state
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike):
+        """Read a baseline saved by :meth:`save`."""
+        obj, net_state = cls._read_saved(directory)
         obj._build()
         if obj.net is not None:
             try:

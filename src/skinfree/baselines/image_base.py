@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
 
 from skinfree.baselines.base import (
     TorchBaseline,
@@ -30,19 +29,19 @@ from skinfree.baselines.base import (
     dataset_body,
     is_trained,
     prepare_clips,
-    read_baseline,
     resolve_config,
     save_baseline,
     template_buffers,
     template_from_buffers,
     template_meta,
 )
-from skinfree.config import config_from_dict, config_to_dict
+from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_write_text
 from skinfree.render.encoding import PositionEncoding, decode_normals, encode_normals
+from skinfree.render.image_dataset import ClipFrames
 
 RUN = "run"
 _RUN_DIGEST = ".baseline_digest"
@@ -103,21 +102,15 @@ def render_pair(renderer, positions: torch.Tensor, normals: torch.Tensor | None,
     return img[:, :, :3].contiguous(), img[:, :, 3:].contiguous()
 
 
-class FrameItems(Dataset):
+class FrameItems(ClipFrames):
     """One frame-image dict per (clip, frame), made by a baseline's ``_item``."""
 
     def __init__(self, owner: "ImageBaseline", clip_ids: list[str]) -> None:
         self.owner = owner
         self.index = [(c, k) for c in clip_ids for k in range(owner._num_frames(c))]
 
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def __getitem__(self, i: int) -> dict:
-        if not -len(self) <= i < len(self):
-            raise IndexError(i)
-        cid, k = self.index[i]
-        return self.owner._item(cid, k)
+    def frame(self, clip_id: str, k: int) -> dict:
+        return self.owner._item(clip_id, k)
 
 
 class ImageBaseline(TorchBaseline):
@@ -218,14 +211,9 @@ class ImageBaseline(TorchBaseline):
         """Read a baseline saved by :meth:`save`."""
         from skinfree.body import get_body
 
-        info, _, bufs = read_baseline(directory)
-        if info["name"] != cls.name:
-            raise SkinfreeError(f"{directory} holds baseline {info['name']!r}, not {cls.name!r}")
-        obj = cls()
-        obj.config = config_from_dict(cls.config_class, info["config"])
-        obj.meta, obj.buffers = info["meta"], bufs
+        obj, _ = cls._read_saved(directory)
         obj.body = get_body(obj.meta["body"])
-        obj.template = template_from_buffers(bufs, obj.meta)
+        obj.template = template_from_buffers(obj.buffers, obj.meta)
         ds_dir = Path(obj.meta["dataset"])
         if not (ds_dir / "manifest.json").exists():
             raise SkinfreeError(f"baseline {directory} needs the dataset it was trained on at {ds_dir} (its rasters)")

@@ -42,18 +42,6 @@ class AnnyBody(BodyModel):
         self._weights = dense / dense.sum(1, keepdim=True).clamp_min(1e-12)
 
     @property
-    def bone_names(self) -> list[str]:
-        return self._bones
-
-    @property
-    def faces(self) -> torch.Tensor:
-        return self._faces
-
-    @property
-    def skinning_weights(self) -> torch.Tensor:
-        return self._weights
-
-    @property
     def shape_names(self) -> list[str]:
         return self._shape_names
 

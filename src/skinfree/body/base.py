@@ -33,21 +33,25 @@ class BodyModel(ABC):
     """
 
     name: str
+    # set by each backend's __init__; read through the properties below
+    _bones: list[str]
+    _faces: torch.Tensor
+    _weights: torch.Tensor
 
     @property
-    @abstractmethod
     def bone_names(self) -> list[str]:
         """The J bone names, in pose order."""
+        return self._bones
 
     @property
-    @abstractmethod
     def faces(self) -> torch.Tensor:
         """(F, 3) int64 triangle indices."""
+        return self._faces
 
     @property
-    @abstractmethod
     def skinning_weights(self) -> torch.Tensor:
         """(V, J) float32 dense linear-blend-skinning weights; rows sum to 1."""
+        return self._weights
 
     @property
     @abstractmethod

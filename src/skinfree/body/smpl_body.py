@@ -233,18 +233,6 @@ class SmplBody(BodyModel):
 
     # -- BodyModel -------------------------------------------------------------------------------
     @property
-    def bone_names(self) -> list[str]:
-        return self._bones
-
-    @property
-    def faces(self) -> torch.Tensor:
-        return self._faces
-
-    @property
-    def skinning_weights(self) -> torch.Tensor:
-        return self._weights
-
-    @property
     def shape_names(self) -> list[str]:
         return [f"beta{i}" for i in range(self._num_betas)]
 

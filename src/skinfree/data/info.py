@@ -1,14 +1,12 @@
-"""Summaries and preview pictures of a dataset."""
+"""Summaries of a dataset (its preview pictures: :mod:`skinfree.viz.preview`)."""
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 
 from skinfree.data.dataset import GarmentDataset
-from skinfree.errors import SkinfreeError
 
 
 def summarize(root: str | os.PathLike) -> dict:
@@ -76,7 +74,7 @@ def format_realism(realism: dict) -> list[str]:
     return lines
 
 
-def format_summary(s: dict) -> str:
+def format_dataset_summary(s: dict) -> str:
     lines = [f"dataset {s['root']} (preset {s['preset']})"]
     for name, t in s["templates"].items():
         lines.append(f"  template {name}: {t['garment_type']}, {t['num_vertices']} vertices, {t['num_pins']} pins"
@@ -97,36 +95,3 @@ def format_summary(s: dict) -> str:
                          f"{r['max_depth_mm']:>9.1f} {r['max_stretch']:>8.2f} {r['motion_mm']:>9.0f}")
     lines += format_realism(s.get("realism", {}))
     return "\n".join(lines)
-
-
-def preview(
-    root: str | os.PathLike,
-    out: str | os.PathLike,
-    clips: list[str] | None = None,
-    frames: list[int] | None = None,
-    num_frames: int = 5,
-) -> list[Path]:
-    """Write one PNG per clip (front and side rows, body + garment) of chosen or evenly spaced frames."""
-    from skinfree.body import get_body
-    from skinfree.viz.meshplot import save_preview
-
-    ds = GarmentDataset(root)
-    clips = clips or ds.clip_ids()
-    if not clips:
-        raise SkinfreeError(f"dataset {root} has no finished clip to preview")
-    body = get_body(ds.manifest["body"])
-    out = Path(out)
-    written = []
-    for cid in clips:
-        c = ds.load_clip(cid)
-        tpl = ds.template(c.template)
-        bv = ds.body_vertices(c).numpy()
-        idx = frames if frames else sorted(set(np.linspace(0, c.num_frames - 1, num_frames).astype(int).tolist()))
-        bad = [i for i in idx if not 0 <= i < c.num_frames]
-        if bad:
-            raise SkinfreeError(f"clip {cid} has {c.num_frames} frames; frame {bad[0]} does not exist")
-        panels = [(f"{cid}\nframe {i}", bv[i], body.faces.numpy(), c.garment_vertices[i], tpl.faces) for i in idx]
-        path = out / f"{cid}.png"
-        save_preview(path, panels)
-        written.append(path)
-    return written

@@ -13,6 +13,7 @@ from torch import nn
 
 from skinfree.errors import SkinfreeError
 from skinfree.model.config import EncoderConfig
+from skinfree.model.weights import load_resnet_weights, load_vit_weights
 
 log = logging.getLogger(__name__)
 
@@ -64,9 +65,7 @@ class Encoder(nn.Module):
 
     def load_weights(self, path: str) -> None:
         """Load pretrained weights from a local file (see :mod:`skinfree.model.weights`)."""
-        from skinfree.model.weights import load_encoder_weights
-
-        load_encoder_weights(self, path)
+        raise NotImplementedError
 
 
 class ViTEncoder(Encoder):
@@ -102,6 +101,9 @@ class ViTEncoder(Encoder):
 
     def always_trained(self) -> list[nn.Module]:
         return [self.vit.norm]
+
+    def load_weights(self, path: str) -> None:
+        load_vit_weights(self.vit, self.grid, path)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) in [0, 1] -> (N, grid*grid, dim) patch tokens (class token dropped)."""
@@ -148,6 +150,9 @@ class ResNetEncoder(Encoder):
 
     def blocks_list(self) -> list[nn.Module]:
         return [*self.layer1, *self.layer2, *self.layer3]
+
+    def load_weights(self, path: str) -> None:
+        load_resnet_weights(self, path)
 
     def always_trained(self) -> list[nn.Module]:
         return [self.proj]

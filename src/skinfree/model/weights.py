@@ -89,40 +89,40 @@ def _check_and_load(module: nn.Module, sd: dict[str, torch.Tensor], path: Path,
     module.load_state_dict(merged, strict=True)
 
 
-def load_encoder_weights(encoder: nn.Module, path: str | os.PathLike) -> None:
-    """Load a pretrained file into a :class:`ViTEncoder` or :class:`ResNetEncoder` (in place)."""
-    from skinfree.model.encoder import ResNetEncoder, ViTEncoder
-
+def load_vit_weights(vit: nn.Module, grid: int, path: str | os.PathLike) -> None:
+    """Load a pretrained file into timm's ``VisionTransformer`` ``vit`` (in place), resampling its position
+    embeddings to a ``grid`` x ``grid`` token grid where they were trained at another size."""
     path = Path(path)
     sd = read_state_dict(path)
-    if isinstance(encoder, ViTEncoder):
-        vit = encoder.vit
-        sd = {k: v for k, v in sd.items() if not k.startswith(("head.", "fc_norm.", "head_drop."))
-              or k in vit.state_dict()}
-        pe = sd.get("pos_embed")
-        if pe is not None and pe.ndim == 3 and pe.shape[1] != vit.pos_embed.shape[1]:
-            n_old = pe.shape[1] - vit.num_prefix_tokens
-            side = int(round(n_old ** 0.5))
-            if side * side != n_old or pe.shape[2] != vit.pos_embed.shape[2]:
-                raise SkinfreeError(f"weights file {path}: pos_embed of shape {tuple(pe.shape)} cannot be "
-                                    f"resampled to {tuple(vit.pos_embed.shape)}")
-            from timm.layers import resample_abs_pos_embed
+    sd = {k: v for k, v in sd.items() if not k.startswith(("head.", "fc_norm.", "head_drop."))
+          or k in vit.state_dict()}
+    pe = sd.get("pos_embed")
+    if pe is not None and pe.ndim == 3 and pe.shape[1] != vit.pos_embed.shape[1]:
+        n_old = pe.shape[1] - vit.num_prefix_tokens
+        side = int(round(n_old ** 0.5))
+        if side * side != n_old or pe.shape[2] != vit.pos_embed.shape[2]:
+            raise SkinfreeError(f"weights file {path}: pos_embed of shape {tuple(pe.shape)} cannot be "
+                                f"resampled to {tuple(vit.pos_embed.shape)}")
+        from timm.layers import resample_abs_pos_embed
 
-            sd["pos_embed"] = resample_abs_pos_embed(pe, new_size=[encoder.grid, encoder.grid],
-                                                     old_size=[side, side],
-                                                     num_prefix_tokens=vit.num_prefix_tokens)
-        _check_and_load(vit, sd, path)
-    elif isinstance(encoder, ResNetEncoder):
-        ren = {"conv1.": "stem.0.", "bn1.": "stem.1."}
-        out = {}
-        for k, v in sd.items():
-            if k.startswith(("fc.", "layer4.")):
-                continue
-            for a, b in ren.items():
-                if k.startswith(a):
-                    k = b + k[len(a):]
-                    break
-            out[k] = v
-        _check_and_load(encoder, out, path, allowed_missing=("proj.",))
-    else:  # pragma: no cover - only two encoders exist
-        raise SkinfreeError(f"cannot load weights into {type(encoder).__name__}")
+        sd["pos_embed"] = resample_abs_pos_embed(pe, new_size=[grid, grid],
+                                                 old_size=[side, side],
+                                                 num_prefix_tokens=vit.num_prefix_tokens)
+    _check_and_load(vit, sd, path)
+
+
+def load_resnet_weights(encoder: nn.Module, path: str | os.PathLike) -> None:
+    """Load a timm / torchvision ResNet-50 file into the ResNet encoder ``encoder`` (stem + layers 1-3)."""
+    path = Path(path)
+    sd = read_state_dict(path)
+    ren = {"conv1.": "stem.0.", "bn1.": "stem.1."}
+    out = {}
+    for k, v in sd.items():
+        if k.startswith(("fc.", "layer4.")):
+            continue
+        for a, b in ren.items():
+            if k.startswith(a):
+                k = b + k[len(a):]
+                break
+        out[k] = v
+    _check_and_load(encoder, out, path, allowed_missing=("proj.",))

@@ -415,7 +415,25 @@ class RenderCache:
                                   self.encoding(), self.body.faces)
 
 
-class FrameImageDataset(torch.utils.data.Dataset):
+class ClipFrames(torch.utils.data.Dataset):
+    """Items indexed by (clip id, frame) pairs: subclasses fill ``index`` and implement :meth:`frame`."""
+
+    index: list[tuple[str, int]]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict:
+        if not -len(self) <= i < len(self):
+            raise IndexError(i)
+        return self.frame(*self.index[i])
+
+    def frame(self, clip_id: str, k: int) -> dict:
+        """The item of frame ``k`` of clip ``clip_id``."""
+        raise NotImplementedError
+
+
+class FrameImageDataset(ClipFrames):
     """One item per frame of the finished clips of a split: template, body and target images.
 
     Each item is a dict of ``template_pos``, ``template_nrm``, ``body_pos``, ``body_nrm``, ``target_pos``,
@@ -474,14 +492,8 @@ class FrameImageDataset(torch.utils.data.Dataset):
     def templates(self) -> list[str]:
         return sorted({self.cache._clip_info_mem(c)["template"] for c in self.clip_ids})
 
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def __getitem__(self, i: int) -> dict:
-        if not -len(self) <= i < len(self):
-            raise IndexError(i)
-        cid, k = self.index[i]
-        return self.cache.frame_images(cid, k)
+    def frame(self, clip_id: str, k: int) -> dict:
+        return self.cache.frame_images(clip_id, k)
 
     def encoding(self, template: str | None = None) -> PositionEncoding:
         """The position encoding that decodes this dataset's position images (shared by all templates)."""

@@ -19,6 +19,7 @@ import os
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -242,6 +243,26 @@ class TemplateRaster:
 
 
 
+def nearest_fragments(zbuf: torch.Tensor, chunks: list[tuple[int, int]], candidates) -> Iterator[tuple]:
+    """The z-buffer's two passes over chunks of candidate fragments (so memory stays bounded per chunk).
+
+    ``candidates(s, e)`` returns ``(pixel, key, *rest)`` tensors for triangles ``s:e``: flat pixel index and an
+    int64 key (quantised depth in the high bits, face id in the low bits, so ties break by face). Pass one
+    keeps the smallest key per pixel in ``zbuf`` (in place); pass two yields, per chunk, the fragments that
+    won their pixel, every tensor masked alike. One chunk is computed once; more are recomputed in pass two.
+    """
+    kept = []
+    for s, e in chunks:
+        res = candidates(s, e)
+        zbuf.scatter_reduce_(0, res[0], res[1], "amin")
+        if len(chunks) == 1:
+            kept.append(res)
+    for n, (s, e) in enumerate(chunks):
+        res = kept[n] if kept else candidates(s, e)
+        win = res[1] == zbuf[res[0]]
+        yield tuple(x[win] for x in res)
+
+
 def pixel_spans(tri_xy: torch.Tensor, h: int, w: int) -> tuple[torch.Tensor, ...]:
     """Pixel column and row ranges (j0, j1, i0, i1), inclusive, int64 (F,), whose centres (k + 0.5) lie in the
     bounding box of each screen-space triangle ``tri_xy`` (F, 3, 2), clipped to an ``h`` x ``w`` image."""
@@ -364,18 +385,10 @@ def _rasterize_view(v: torch.Tensor, faces: torch.Tensor, face_ids: torch.Tensor
         return row * w + col, key, q / inv_z[:, None], t
 
     chunks = list(zip(bounds[:-1], bounds[1:]))
-    kept = []
-    for s, e in chunks:
-        res = candidates(s, e)
-        zbuf.scatter_reduce_(0, res[0], res[1], "amin")
-        if len(chunks) == 1:
-            kept.append(res)
+    for pix, _, bc, t in nearest_fragments(zbuf, chunks, candidates):
+        pix_to_face[pix] = fid[t]
+        bary[pix] = bc
     covered = zbuf != empty
-    for n, (s, e) in enumerate(chunks):
-        pix, key, bc, t = kept[n] if kept else candidates(s, e)
-        win = key == zbuf[pix]
-        pix_to_face[pix[win]] = fid[t[win]]
-        bary[pix[win]] = bc[win]
     assert bool((pix_to_face[covered] >= 0).all())
     return pix_to_face.view(h, w), bary.view(h, w, 3), cut
 

@@ -191,7 +191,7 @@ def export_glb(
     return path
 
 
-def export_sequence_cli(
+def export_sequence(
     seq_path: str | os.PathLike,
     fmt: str,
     out: str | os.PathLike | None = None,

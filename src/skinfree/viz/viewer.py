@@ -21,7 +21,6 @@ The viser client is served from the installed package: nothing is downloaded at 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import errno
 import os
@@ -35,6 +34,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 import numpy as np
 
 from skinfree.errors import SkinfreeError
+from skinfree.eval.methods import prediction_path, safe_label
 from skinfree.viz.sequence import SEQUENCE_FORMAT, GarmentSequence
 
 if TYPE_CHECKING:
@@ -535,12 +535,6 @@ def clip_sequence(data: Path, cid: str) -> GarmentSequence:
     return GarmentSequence.from_clip(ds, cid)
 
 
-def _safe(label: str) -> str:
-    from skinfree.eval.runner import _safe as safe
-
-    return safe(label)
-
-
 class _Evaluation:
     """An evaluation folder: its methods, clips, cached predictions and the dataset they were made on."""
 
@@ -577,7 +571,7 @@ class _Evaluation:
 
     def label_of(self, name: str) -> str | None:
         for lab in self.labels:
-            if name in (lab, _safe(lab)):
+            if name in (lab, safe_label(lab)):
                 return lab
         return None
 
@@ -591,7 +585,6 @@ class _Evaluation:
         return clip
 
     def sequences(self, cid: str, labels: list[str]) -> list[GarmentSequence]:
-        from skinfree.eval.runner import prediction_path
         from skinfree.io import load_npz
 
         clip = clip_sequence(self.data, cid)
@@ -683,32 +676,3 @@ def _compare_file(p: Path, main: GarmentSequence, clip: str | None) -> GarmentSe
         return GarmentSequence(v, main.faces, main.fps, body_vertices=main.body_vertices, body_faces=main.body_faces,
                                name=p.parent.name)
     return _load_sequence_file(p)
-
-
-# -- command line ---------------------------------------------------------------------------------
-
-
-def _cmd_view(a: argparse.Namespace) -> int:
-    seq, comp = resolve_inputs(a.target, a.compare or [], clip=a.clip, method=a.method, data=a.data)
-    viewer = build_viewer(seq, comp, host=a.host, port=a.port, vmax_mm=a.vmax_mm)
-    return serve(viewer)
-
-
-def register_cli(sub: argparse._SubParsersAction) -> None:
-    """Add ``skinfree view`` to the ``skinfree`` parser."""
-    v = sub.add_parser("view", help="look at a prediction or an evaluation in 3D in the browser (viser)",
-                       description="Serve an interactive 3D page: ground truth | prediction | --compare sequences "
-                       "side by side, a timeline with play, per-vertex error colours (mm) and a body toggle.")
-    v.add_argument("target", metavar="RUN_OR_PREDICTION",
-                   help="a sequence .npz (skinfree predict), a folder of them, or an evaluation folder "
-                        "(skinfree evaluate --out; a demo or benchmark folder)")
-    v.add_argument("--compare", action="append", metavar="OTHER",
-                   help="another sequence .npz, or a method label of the evaluation (repeatable; default for an "
-                        "evaluation: the clip's best other method)")
-    v.add_argument("--clip", help="clip of the evaluation, or sequence name in a folder (default: the first)")
-    v.add_argument("--method", help="the evaluation's method shown next to the ground truth (default: ours)")
-    v.add_argument("--data", type=Path, help="the evaluated dataset, where the evaluation does not record it")
-    v.add_argument("--vmax-mm", type=float, help="top of the error colour scale (default: the largest error)")
-    v.add_argument("--host", default=DEFAULT_HOST, help=f"address to serve on (default {DEFAULT_HOST}: this machine only)")
-    v.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; 0: any free one)")
-    v.set_defaults(func=_cmd_view)

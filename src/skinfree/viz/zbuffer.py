@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from skinfree.geometry import mesh
-from skinfree.render.raster import pixel_spans
+from skinfree.render.raster import nearest_fragments, pixel_spans
 from skinfree.viz.meshplot import VIEWS
 
 _CHUNK = 3_000_000  # (triangle, pixel) candidates evaluated at once
@@ -98,18 +98,10 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, height: int,
         key = (((d - zlo) * zscale).clamp(0, 2**dbits - 2).to(torch.int64) << fbits) | fid[t]
         return row * w + col, key, bc, t, d
 
-    kept = []
-    for s, e in chunks:
-        res = candidates(s, e)
-        zbuf.scatter_reduce_(0, res[0], res[1], "amin")
-        if len(chunks) == 1:
-            kept.append(res)
-    for n, (s, e) in enumerate(chunks):
-        pix, key, bc, t, d = kept[n] if kept else candidates(s, e)
-        win = key == zbuf[pix]
-        face_img[pix[win]] = fid[t[win]]
-        bary_img[pix[win]] = bc[win]
-        z_img[pix[win]] = d[win]
+    for pix, _, bc, t, d in nearest_fragments(zbuf, chunks, candidates):
+        face_img[pix] = fid[t]
+        bary_img[pix] = bc
+        z_img[pix] = d
     return result()
 
 

@@ -1,4 +1,4 @@
-"""Sub-commands of the later pipeline stages: render, train, predict, export, evaluate, demo, benchmark, view."""
+"""Sub-commands of the later stages: render, train, predict, export, baseline, demo."""
 
 from __future__ import annotations
 
@@ -12,58 +12,28 @@ from skinfree.threads import add_threads_argument, set_threads
 
 
 def _cmd_render(a: argparse.Namespace) -> int:
-    from skinfree.render.cli import render_frame_cli
+    from skinfree.render.frame_images import render_frame_images
 
-    for p in render_frame_cli(a.dataset, a.clip, a.frame, a.out, a.resolution):
+    for p in render_frame_images(a.dataset, a.clip, a.frame, a.out, a.resolution):
         print(p)
     return 0
 
 
 def _cmd_train(a: argparse.Namespace) -> int:
-    from skinfree.fusion.predict import record_run_dataset
-    from skinfree.train.config import make_train_config
-    from skinfree.train.trainer import train_cli
+    from skinfree.train.run import train_run
 
-    if not a.resume and a.config is None:
-        a.config = "cpu"
-    # record the dataset (and its position encoding) first, so a run is usable as soon as it has weights
-    if not a.resume or not (Path(a.out) / "dataset.json").exists():
-        cfg = make_train_config(a.config, a.set or [])
-        Path(a.out).mkdir(parents=True, exist_ok=True)
-        record_run_dataset(a.out, a.data, cfg.model.image_size)
-    run = train_cli(a.config, a.data, a.out, a.set or [], a.resume, a.modality)
+    config = "cpu" if a.config is None and not a.resume else a.config
+    run = train_run(a.out, a.data, config, a.set or [], resume=a.resume, modality=a.modality)
     print(f"run: {run}")
     return 0
 
 
-def resolve_motion(spec: str, dataset, body, num_frames: int, fps: float):
-    """A motion from a clip id of the dataset, a motion clip ``.npz`` (all its frames), motion capture (a
-    ``.bvh``, an AMASS ``.npz`` or a built-in clip like ``131_01_walk``, optionally ``@START-END`` seconds;
-    retargeted at ``fps``, ``num_frames`` long without a window) or a generator name like ``walk_03``.
-
-    Returns (MotionClip, ground-truth garment (T, N, 3) or None, body shape or None, template or None).
-    """
-    from skinfree.data.generate import clip_motion, motion_record
-    from skinfree.motion import MotionClip
-    from skinfree.motion.importer import import_motion, is_mocap_source
-
-    if dataset is not None and spec in dataset.planned_clips:
-        c = dataset.load_clip(spec)
-        return c.motion, c.garment_vertices, c.body_shape, c.template
-    rec = motion_record(spec)
-    if body.name != "anny" and not (rec["kind"] == "file" and not is_mocap_source(rec["source"])):
-        # procedural motions and retargeted motion capture are made for anny's skeleton
-        raise SkinfreeError(f"{spec!r} is a motion for anny; this dataset's body is {body.name}: pass one of its "
-                            "clip ids or a motion .npz with its bones")
-    if rec["kind"] == "file" and not is_mocap_source(rec["source"]):
-        m = MotionClip.load(rec["source"])
-        m.check_bones(body.bone_names)
-        return m, None, None, None
-    if rec["kind"] in ("mocap", "file") and rec["start"] is not None:
-        m, _ = import_motion(rec["source"], body, fps=fps, start=rec["start"], end=rec["end"], name=rec["motion"])
-        return m, None, None, None
-    info = {**rec, "num_frames": num_frames, "fps": fps, "ramp_s": 0.5}
-    return clip_motion(info, body), None, None, None
+def fusion_settings(settings: list[str] | None) -> list[str]:
+    """``--set`` values of a command whose settings are all fusion settings: each must read fusion.KEY=VALUE."""
+    bad = [s for s in settings or [] if not s.startswith("fusion.")]
+    if bad:
+        raise SkinfreeError(f"--set {bad[0]!r}: only fusion settings can be set here (fusion.KEY=VALUE)")
+    return list(settings or [])
 
 
 def _cmd_predict(a: argparse.Namespace) -> int:
@@ -74,8 +44,10 @@ def _cmd_predict(a: argparse.Namespace) -> int:
     from skinfree.viz.sequence import GarmentSequence
 
     set_threads(a.threads)
-    gp = GarmentPredictor(a.run, a.data, FusionConfig.preset(a.fusion))
+    gp = GarmentPredictor(a.run, a.data, FusionConfig.from_spec(a.fusion, fusion_settings(a.set)))
     body = get_body(gp.dataset.manifest.get("body", "anny"))
+    from skinfree.pipeline.predict import resolve_motion
+
     motion, gt, shape, clip_template = resolve_motion(a.motion, gp.dataset, body, a.frames, a.fps)
     template = a.template or clip_template
     if template is None:
@@ -104,16 +76,16 @@ def _cmd_predict(a: argparse.Namespace) -> int:
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
-    from skinfree.viz.export import export_sequence_cli
+    from skinfree.viz.export import export_sequence
 
-    files = export_sequence_cli(a.sequence, a.format, a.out, with_body=a.with_body, views=tuple(a.view or ["front"]),
+    files = export_sequence(a.sequence, a.format, a.out, with_body=a.with_body, views=tuple(a.view or ["front"]),
                                 fps=a.fps, progress=not a.quiet)
     print(files[0] if len(files) == 1 else f"{len(files)} files in {Path(files[0]).parent}")
     return 0
 
 
 def _cmd_baseline(a: argparse.Namespace) -> int:
-    from skinfree.baselines.base import baseline_names, fit_baseline_cli
+    from skinfree.baselines.base import baseline_names, fit_baseline
     from skinfree.data.dataset import GarmentDataset
 
     if a.name not in baseline_names():
@@ -124,16 +96,16 @@ def _cmd_baseline(a: argparse.Namespace) -> int:
         if len(names) != 1:
             raise SkinfreeError(f"the dataset has several garments ({', '.join(names)}): pick one with --template")
         template = names[0]
-    print(fit_baseline_cli(a.name, a.data, template, a.out, a.config, a.set or [], progress=not a.quiet))
+    print(fit_baseline(a.name, a.data, template, a.out, a.config, a.set or [], progress=not a.quiet))
     return 0
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
-    from skinfree.demo import format_summary, run_demo
+    from skinfree.pipeline.demo import format_demo_summary, run_demo
 
     set_threads(a.threads)
     r = run_demo(a.out, preset=a.preset, train_minutes=a.train_minutes, jobs=a.jobs, progress=not a.quiet)
-    print(format_summary(r))
+    print(format_demo_summary(r))
     return 0
 
 
@@ -183,7 +155,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--template", help="garment (needed when the dataset holds several)")
     p.add_argument("--frames", type=int, default=60, help="frames for a generated motion")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate for a generated motion")
-    p.add_argument("--fusion", default="full", help="fusion preset: init, init+Le, init+Le+Lr, full (the paper's Adam stages) or fast (linear solves)")
+    p.add_argument("--fusion", default="full",
+                   help="fusion preset: init, init+Le, init+Le+Lr, full (the paper's Adam stages) or fast (linear "
+                        "solves); or a YAML file of fusion settings")
+    p.add_argument("--set", action="append", metavar="fusion.KEY=VALUE",
+                   help="fusion setting override, e.g. fusion.lambda_e=50 (repeatable)")
     p.add_argument("--no-obj", action="store_true", help="write only the sequence .npz")
     add_threads_argument(p)
     p.add_argument("--quiet", action="store_true")
@@ -198,11 +174,3 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--fps", type=float, help="playback rate")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_cmd_export)
-
-    from skinfree.eval import benchmark, runner
-
-    runner.register_cli(sub)
-    benchmark.register_cli(sub)
-    from skinfree.viz import viewer  # viser itself is imported only when the viewer starts
-
-    viewer.register_cli(sub)

@@ -1,4 +1,4 @@
-"""``skinfree render DATASET --clip NAME --frame K --out DIR``: look at the images of one frame.
+"""Look at the images of one frame (``skinfree render DATASET --clip NAME --frame K --out DIR``).
 
 Writes the eight images that change from frame to frame — posed body and ground-truth garment, positions
 and normals, front and back — as PNGs, plus ``contact_sheet.png``: a grid with one row per view and the
@@ -55,7 +55,7 @@ def contact_sheet(item: dict, view_names: list[str]) -> np.ndarray:
     return np.asarray(sheet)
 
 
-def render_frame_cli(
+def render_frame_images(
     dataset_dir: str | os.PathLike,
     clip: str,
     frame: int,

@@ -59,42 +59,35 @@ def run_demo(
     done("simulate")
 
     # 2. networks
-    from skinfree.fusion.predict import record_run_dataset
-    from skinfree.train.config import make_train_config
-    from skinfree.train.data import build_frame_datasets
-    from skinfree.train.trainer import train
+    from skinfree.train.run import train_run
 
-    cfg = make_train_config("cpu", [f"iterations={iterations}", f"max_minutes={train_minutes}"])
-    run.mkdir(parents=True, exist_ok=True)
-    if not (run / "dataset.json").exists():
-        record_run_dataset(run, data, cfg.model.image_size)
-    train_ds, val_ds = build_frame_datasets(data, cfg.model.image_size, cfg.data.val_split,
-                                           cfg.data.templates)
+    over = [f"iterations={iterations}", f"max_minutes={train_minutes}"]
     for mod, name in (("pos", "train f_p"), ("nrm", "train f_n")):
         stage(name)
         resume = (run / "config.json").exists()
-        train(cfg if not resume else None, train_ds, val_ds, run, modality=mod, resume=resume, quiet=True)
+        train_run(run, data, None if resume else "cpu", [] if resume else over, resume=resume, modality=mod,
+                  quiet=True)
         done(name)
 
     # 3. baseline
-    from skinfree.baselines.base import fit_baseline_cli
+    from skinfree.baselines.base import fit_baseline
 
     stage("fit LBS")
     template = _only_template(data)
-    fit_baseline_cli("lbs", data, template, lbs, progress=False)
+    fit_baseline("lbs", data, template, lbs, progress=False)
     done("fit LBS")
 
     # 4. evaluation (predicts every held-out clip, cached)
-    from skinfree.eval.runner import Method, evaluate, summarize
+    from skinfree.eval.evaluate import summarize
+    from skinfree.eval.methods import Method
+    from skinfree.pipeline.evaluate import evaluate_and_report
 
     stage("evaluate")
     methods = [Method("skinfree (ours)", "ours", run, "ours"), Method("LBS + displacement", "baseline", lbs, "lbs")]
-    res = evaluate(methods, data, report, progress=False)
+    res, _ = evaluate_and_report(methods, data, report, progress=False)
     done("evaluate")
 
     # 5. exports of the first held-out clip
-    import numpy as np
-
     from skinfree.body import get_body
     from skinfree.data.dataset import GarmentDataset
     from skinfree.io import load_npz
@@ -106,7 +99,7 @@ def run_demo(
     ds = GarmentDataset(data)
     cid = ds.clip_ids("test")[0]
     clip = ds.load_clip(cid)
-    from skinfree.eval.runner import prediction_path
+    from skinfree.eval.methods import prediction_path
 
     pred = load_npz(prediction_path(report, methods[0].label, cid))["vertices"]
     body = get_body()
@@ -150,7 +143,8 @@ def _only_template(data: Path) -> str:
     return names[0]
 
 
-def format_summary(r: dict) -> str:
+def format_demo_summary(r: dict) -> str:
+    """The demo's result as printed lines: minutes, mean figures per method, the files written."""
     lines = [f"demo finished in {r['seconds'] / 60:.1f} min"]
     for g, ms in r["metrics"].items():
         for lab, d in ms.items():

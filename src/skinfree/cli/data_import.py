@@ -8,14 +8,14 @@ from pathlib import Path
 
 def _cmd_data_import(a: argparse.Namespace) -> int:
     from skinfree.data.importers import ImportOptions, get_reader, import_dataset
-    from skinfree.data.info import format_summary, summarize
+    from skinfree.data.info import format_dataset_summary, summarize
 
     opts = ImportOptions(test=a.test, fps=a.fps, stride=a.stride, max_frames=a.max_frames,
                          template_frame=a.template_frame, up=a.up)
     s = import_dataset(get_reader(a.format), a.source, a.out, a.body, opts, progress=not a.quiet)
     print(f"imported {len(s['done'])} clips in {s['seconds']:.0f} s, skipped {s['skipped']} finished")
     if not a.quiet:
-        print(format_summary(summarize(a.out)))
+        print(format_dataset_summary(summarize(a.out)))
     return 0
 
 

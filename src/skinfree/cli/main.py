@@ -7,19 +7,21 @@ import os
 import sys
 from pathlib import Path
 
+from skinfree import __version__
+from skinfree.cli import data_import, evaluate, motion, stages
 from skinfree.errors import SkinfreeError
 
 
 def _cmd_data_generate(a: argparse.Namespace) -> int:
     from skinfree.data.generate import generate
-    from skinfree.data.info import format_summary, summarize
+    from skinfree.data.info import format_dataset_summary, summarize
 
     s = generate(a.preset, a.out, garment=a.garment, jobs=a.jobs, shard=a.shard, retry_failed=a.retry_failed,
                  progress=not a.quiet, train_motions=a.train_motion, test_motions=a.test_motion)
     print(f"simulated {len(s['done'])} clips in {s['seconds']:.0f} s, skipped {s['skipped']} finished, "
           f"{len(s['failed'])} failed")
     if not a.quiet:
-        print(format_summary(summarize(a.out)))
+        print(format_dataset_summary(summarize(a.out)))
     if s["failed"]:
         for c, e in s["failed"].items():
             print(f"failed: {c}: {e}", file=sys.stderr)
@@ -30,17 +32,17 @@ def _cmd_data_generate(a: argparse.Namespace) -> int:
 def _cmd_data_info(a: argparse.Namespace) -> int:
     import json
 
-    from skinfree.data.info import format_summary, summarize
+    from skinfree.data.info import format_dataset_summary, summarize
 
     s = summarize(a.dataset)
-    print(json.dumps(s, indent=2) if a.json else format_summary(s))
+    print(json.dumps(s, indent=2) if a.json else format_dataset_summary(s))
     return 0
 
 
 def _cmd_data_preview(a: argparse.Namespace) -> int:
-    from skinfree.data.info import preview
+    from skinfree.viz.preview import preview_dataset
 
-    paths = preview(a.dataset, a.out or Path(a.dataset) / "preview", a.clip, a.frame, a.num_frames)
+    paths = preview_dataset(a.dataset, a.out or Path(a.dataset) / "preview", a.clip, a.frame, a.num_frames)
     for p in paths:
         print(p)
     return 0
@@ -82,20 +84,14 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--frame", action="append", type=int, help="frame index (repeatable)")
     pv.add_argument("--num-frames", type=int, default=5, help="evenly spaced frames when --frame is not given")
     pv.set_defaults(func=_cmd_data_preview)
-    from skinfree.data.importers.cli import register as register_import
-
-    register_import(dsub)
-
-    from skinfree import cli_ext
-
-    cli_ext.register(sub)
-    from skinfree import cli_motion; cli_motion.register(sub)  # noqa: E702
+    data_import.register(dsub)
+    stages.register(sub)
+    evaluate.register(sub)
+    motion.register(sub)
     return ap
 
 
 def _version() -> str:
-    from skinfree import __version__
-
     return f"skinfree {__version__}"
 
 
@@ -115,7 +111,3 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         os._exit(0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

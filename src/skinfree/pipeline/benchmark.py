@@ -15,7 +15,6 @@ trains two models at once. Folder::
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import logging
 import os
@@ -79,6 +78,8 @@ class BenchmarkConfig:
         iterations: optimiser steps of every image-transfer network (None: the config's).
         train_overrides: extra ``key=value`` overrides of that training config.
         baseline_overrides: ``NAME.key=value`` settings of the baselines (``lbs.steps=500``).
+        fusion_overrides: ``fusion.key=value`` settings of our model's fusion (on the ``full`` preset and on
+            each preset of the fusion ablation).
         fusion_ablation: also evaluate our model with fusion stages switched off (Table 4, right).
         images: side-by-side pictures in the report.
     """
@@ -91,6 +92,7 @@ class BenchmarkConfig:
     iterations: int | None = 1200
     train_overrides: list[str] = field(default_factory=list)
     baseline_overrides: list[str] = field(default_factory=list)
+    fusion_overrides: list[str] = field(default_factory=list)
     fusion_ablation: bool = True
     images: bool = True
 
@@ -100,6 +102,9 @@ class BenchmarkConfig:
             raise SkinfreeError(f"unknown benchmark method {unknown[0]!r} (available: {', '.join(METHODS)})")
         if "ours" not in self.methods:
             self.methods = ["ours", *self.methods]
+        from skinfree.fusion.fuse import FusionConfig
+
+        FusionConfig.from_spec("full", self.fusion_overrides)  # a bad fusion setting fails before any work
         if self.iterations is not None and self.iterations < 1:
             raise SkinfreeError("iterations must be >= 1")
         for o in self.baseline_overrides:
@@ -132,44 +137,33 @@ def _train_unit(method: str, garment: str, data: str, out: str, cfg: BenchmarkCo
     t0 = time.perf_counter()
     m = METHODS[method]
     if m.kind == "train":
-        from skinfree.fusion.predict import record_run_dataset
-        from skinfree.train.config import make_train_config
-        from skinfree.train.data import build_frame_datasets, evenly_spaced
-        from skinfree.train.trainer import train
+        from skinfree.train.run import train_run
 
         over = [*cfg.network_overrides(), *m.overrides, f"data.templates=[{garment}]"]
-        tc = make_train_config(cfg.train_config, over)
-        run = Path(out)
-        run.mkdir(parents=True, exist_ok=True)
-        train_ds, val_ds = build_frame_datasets(data, tc.model.image_size, tc.data.val_split, tc.data.templates)
-        if not (run / "dataset.json").exists():
-            record_run_dataset(run, data, tc.model.image_size, encoding=train_ds.encoding())
-        train_ds = evenly_spaced(train_ds, tc.data.train_max_frames)
-        if val_ds is not None:
-            val_ds = evenly_spaced(val_ds, tc.data.val_max_frames)
-        resume = (run / "config.json").exists()
-        train(tc, train_ds, val_ds, run, modality="both", resume=resume, quiet=True)
+        resume = (Path(out) / "config.json").exists()
+        train_run(out, data, cfg.train_config, over, resume=resume, modality="both", quiet=True)
     else:
-        from skinfree.baselines.base import fit_baseline_cli
+        from skinfree.baselines.base import fit_baseline
 
         conf: dict = {}
         if m.role in IMAGE_BASELINES:
             conf = {"train_config": cfg.train_config, "train_overrides": cfg.network_overrides()}
-        fit_baseline_cli(m.role, data, garment, out, config=conf, overrides=cfg.baseline_settings(method),
+        fit_baseline(m.role, data, garment, out, config=conf, overrides=cfg.baseline_settings(method),
                          progress=False)
     return time.perf_counter() - t0
 
 
 def _predict_unit(method: dict, data: str, report: str, clip_ids: list[str]) -> float:
     """Cache ``method``'s predictions of ``clip_ids`` under ``report``; returns seconds spent."""
-    from skinfree.eval.runner import Method, cache_predictions
+    from skinfree.eval.methods import Method, cache_predictions
 
     t0 = time.perf_counter()
     cache_predictions(Method.from_json(method), data, report, clip_ids)
     return time.perf_counter() - t0
 
 
-def fingerprint(folder: Path, fusion: str = "full") -> str | None:
+def fingerprint(folder: Path, fusion: str = "full", fusion_overrides: list[str] | tuple[str, ...] = ()
+                ) -> str | None:
     """Identity of a cached prediction's source (None while the model is unfinished): the trained model's
     weights and the settings of the fusion preset ``fusion``, so a retrained model or a changed fusion
     default (say, after an upgrade) has its predictions redone."""
@@ -184,7 +178,7 @@ def fingerprint(folder: Path, fusion: str = "full") -> str | None:
     h = hashlib.sha1()
     for f in files:
         h.update(f.read_bytes())
-    h.update(config_digest(config_to_dict(FusionConfig.preset(fusion))).encode())
+    h.update(config_digest(config_to_dict(FusionConfig.from_spec(fusion, fusion_overrides))).encode())
     return h.hexdigest()[:16]
 
 
@@ -213,8 +207,9 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     from tqdm import tqdm
 
     from skinfree.data.dataset import GarmentDataset
-    from skinfree.eval.runner import (Method, _safe, evaluate, fusion_ablation_methods, prediction_path,
-                                      summarize)
+    from skinfree.eval.evaluate import summarize
+    from skinfree.eval.methods import Method, fusion_ablation_methods, prediction_path, safe_label
+    from skinfree.pipeline.evaluate import evaluate_and_report
 
     cfg = cfg or BenchmarkConfig()
     cfg.validate()
@@ -311,7 +306,8 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     for m in methods:
         parts = {g: folders[(m.name, g)] for g in garments}
         kind = "ours" if m.kind == "train" else "baseline"
-        eval_methods.append(Method(m.label, kind, parts[garments[0]], m.role, templates=list(garments), parts=parts))
+        eval_methods.append(Method(m.label, kind, parts[garments[0]], m.role, templates=list(garments), parts=parts,
+                                   fusion_overrides=list(cfg.fusion_overrides) if kind == "ours" else []))
     ours = eval_methods[0]
     all_methods = list(eval_methods)
     if cfg.fusion_ablation:
@@ -320,7 +316,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     for m in all_methods:
         for g in garments:
             key = f"{m.label}|{g}"
-            new_fp[key] = fingerprint(m.parts[g], m.fusion)
+            new_fp[key] = fingerprint(m.parts[g], m.fusion, m.fusion_overrides)
             if new_fp[key] is None:
                 raise SkinfreeError(f"{m.parts[g]} is not a finished model")
             if old_fp.get(key) != new_fp[key]:
@@ -329,15 +325,15 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
             todo = [c for c in test[g] if not prediction_path(report, m.label, c).exists()]
             if todo:
                 w = len(todo) * (20 if m.kind == "ours" or m.role in IMAGE_BASELINES else 1)
-                units.append((f"predict {g} {_safe(m.label)}", (m.to_json(), str(data), str(report), todo), w))
+                units.append((f"predict {g} {safe_label(m.label)}", (m.to_json(), str(data), str(report), todo), w))
     atomic_write_json(fp_path, new_fp)
     run_units(units, "predicting", _predict_unit)
 
     # 4. metrics and report (every prediction is cached by now)
     t0 = time.perf_counter()
     set_threads(eval_threads)
-    res = evaluate(eval_methods, data, report, fusion_ablation=cfg.fusion_ablation, images=cfg.images,
-                   progress=progress, templates=list(garments))
+    res, _ = evaluate_and_report(eval_methods, data, report, fusion_ablation=cfg.fusion_ablation, images=cfg.images,
+                                 progress=progress, templates=list(garments))
     seconds["evaluate"] = time.perf_counter() - t0
     metrics = summarize(res, all_methods)
     summary = _save_summary(out, cfg, seconds, metrics, total=time.perf_counter() - t_start)
@@ -391,7 +387,8 @@ def _save_summary(out: Path, cfg: BenchmarkConfig, seconds: dict, metrics: dict 
     return s
 
 
-def format_summary(s: dict) -> str:
+def format_benchmark_summary(s: dict) -> str:
+    """The benchmark summary as printed lines: mean figures per garment and method, and the report's path."""
     lines = []
     for g, ms in (s.get("metrics") or {}).items():
         for lab, d in ms.items():
@@ -399,37 +396,3 @@ def format_summary(s: dict) -> str:
                          f"STED {d['sted']:.4f}  inside {d['inside_pct']:.2f}%")
     lines.append(f"report: {s['report']} (and report.html)")
     return "\n".join(lines)
-
-
-def _cmd_benchmark(a: argparse.Namespace) -> int:
-    cfg = BenchmarkConfig(preset=a.preset, data=str(a.data) if a.data else None,
-                          methods=a.methods or list(METHODS), garments=a.garments, train_config=a.config,
-                          iterations=a.iterations, train_overrides=a.set or [],
-                          baseline_overrides=a.baseline_set or [],
-                          fusion_ablation=not a.no_fusion_ablation, images=not a.no_images)
-    s = run_benchmark(a.out, cfg, jobs=a.jobs, threads=a.threads, progress=not a.quiet)
-    print(format_summary(s))
-    return 0
-
-
-def register_cli(sub: argparse._SubParsersAction) -> None:
-    b = sub.add_parser("benchmark", help="simulate, train every method, evaluate and report (resumable)",
-                       description="Simulate a dataset preset, train every method on every garment, "
-                       "predict the held-out clips and write the paper-style report. Re-running continues.")
-    b.add_argument("--out", type=Path, default=Path("runs/benchmark"), help="benchmark folder (resumable)")
-    b.add_argument("--preset", default="benchmark", help="dataset preset to simulate")
-    b.add_argument("--data", type=Path, help="benchmark an existing dataset instead of simulating the preset")
-    b.add_argument("--methods", nargs="+", metavar="NAME", help=f"subset of: {', '.join(METHODS)} (default all)")
-    b.add_argument("--garments", nargs="+", metavar="NAME", help="subset of the dataset's garments")
-    b.add_argument("--config", default="cpu", help="training config of the image-transfer networks")
-    b.add_argument("--iterations", type=int, default=1200, help="steps per image-transfer network")
-    b.add_argument("--set", action="append", metavar="KEY=VALUE", help="training-config override")
-    b.add_argument("--baseline-set", action="append", metavar="NAME.KEY=VALUE",
-                   help="baseline setting, e.g. lbs.steps=500")
-    b.add_argument("--jobs", type=int, default=2, help="worker processes")
-    b.add_argument("--threads", type=int, default=None,
-                   help="torch threads per worker (default: the cores not already busy, shared out)")
-    b.add_argument("--no-fusion-ablation", action="store_true", help="skip the fusion-loss ablation")
-    b.add_argument("--no-images", action="store_true", help="tables and plots only")
-    b.add_argument("--quiet", action="store_true")
-    b.set_defaults(func=_cmd_benchmark)
