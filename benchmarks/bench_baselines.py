@@ -30,7 +30,7 @@ def timeit(fn, repeat: int = 5, warmup: int = 1) -> float:
 def main() -> None:
     torch.set_num_threads(1)
     from skinfree.baselines import get_baseline
-    from skinfree.baselines.base import dataset_body, prepare_clips
+    from skinfree.baselines.common import dataset_body, prepare_clips
     from skinfree.baselines.lbs import SkinnedGarment
     from skinfree.data.dataset import GarmentDataset
 

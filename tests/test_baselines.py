@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from skinfree.baselines import baseline_names, fit_baseline, get_baseline, load_any, predict_baseline
-from skinfree.baselines.base import PreparedClip, train_adam
+from skinfree.baselines.common import PreparedClip, train_adam
 from skinfree.baselines.lbs import SkinnedGarment
 from skinfree.body.skinning import (
     garment_bones,
@@ -299,7 +299,7 @@ def test_entry_points_and_errors(synthetic, tmp_path):
 
 
 def test_prepared_clip_fields(tiny_dataset):
-    from skinfree.baselines.base import prepare_clips
+    from skinfree.baselines.common import prepare_clips
 
     clips = prepare_clips(tiny_dataset, "tshirt", split=None)
     assert all(isinstance(c, PreparedClip) for c in clips) and len(clips) == len(tiny_dataset.clip_ids())

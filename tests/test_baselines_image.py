@@ -10,7 +10,7 @@ import torch
 
 from skinfree.baselines import NETWORK_ABLATIONS, ablation_overrides, get_baseline, load_any
 from skinfree.baselines.auto_uv import build_uv_raster
-from skinfree.baselines.base import dataset_body, prepare_clips
+from skinfree.baselines.common import dataset_body, prepare_clips
 from skinfree.baselines.image_base import ImageVariantConfig, render_pair
 from skinfree.baselines.image_lbs import ITLBSBaseline, LBSITBaseline
 from skinfree.errors import SkinfreeError
@@ -166,7 +166,7 @@ def test_network_ablation_configs_build():
 
 
 def test_interrupted_retrain_leaves_no_stale_marker(tiny_dataset, tmp_path, monkeypatch):
-    import skinfree.train.run as train_run
+    import skinfree.baselines.image_base as image_base
 
     out = tmp_path / "it"
     out.mkdir()
@@ -175,7 +175,7 @@ def test_interrupted_retrain_leaves_no_stale_marker(tiny_dataset, tmp_path, monk
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(train_run, "train_frames", interrupted)
+    monkeypatch.setattr(image_base, "train_frames", interrupted)  # the training the baseline runs
     cfg = {"train_overrides": _TINY_TRAIN}
     with pytest.raises(KeyboardInterrupt):
         get_baseline("it_lbs")().fit(tiny_dataset, "tshirt", cfg, out, progress=False)

@@ -6,14 +6,7 @@ ablations of the image-transfer model are training-config overrides: :data:`NETW
 """
 
 from skinfree.baselines.ablations import NETWORK_ABLATIONS, ablation_overrides
-from skinfree.baselines.base import (
-    Baseline,
-    baseline_names,
-    fit_baseline,
-    get_baseline,
-    load_any,
-    predict_baseline,
-)
+from skinfree.baselines.registry import Baseline, baseline_names, fit_baseline, get_baseline, load_any, predict_baseline
 
 __all__ = [
     "NETWORK_ABLATIONS",

@@ -26,6 +26,7 @@ from skinfree.geometry.frames import from_body_frame, to_body_frame
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.render.cameras import Camera
 from skinfree.render.raster import TemplateRaster, rasterize_template
+from skinfree.render.renderer import AttributeRenderer
 
 
 @dataclass
@@ -149,8 +150,6 @@ class AutoUVBaseline(ImageBaseline):
     name = "auto_uv"
 
     def _prepare(self, dataset: GarmentDataset, template: str) -> None:
-        from skinfree.render.renderer import AttributeRenderer
-
         if "uvg_pix_to_face" in self.buffers:
             self.uv_garment = uv_raster_from_buffers(self.buffers, "uvg")
             self.uv_body = uv_raster_from_buffers(self.buffers, "uvb")

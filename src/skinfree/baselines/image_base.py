@@ -22,26 +22,31 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from skinfree.baselines.base import (
+from skinfree.baselines.common import (
     TorchBaseline,
     check_motion,
-    config_digest,
     dataset_body,
-    is_trained,
     prepare_clips,
-    resolve_config,
-    save_baseline,
     template_buffers,
     template_from_buffers,
     template_meta,
 )
+from skinfree.baselines.store import config_digest, is_trained, resolve_config, save_baseline
+from skinfree.body import get_body
+from skinfree.body.base import BodyOutput
 from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.fusion.fuse import Fuser, FusionConfig
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_write_text
+from skinfree.model.network import predict_views
 from skinfree.render.encoding import PositionEncoding, decode_normals, encode_normals
-from skinfree.render.image_dataset import ClipFrames
+from skinfree.render.image_dataset import ClipFrames, RenderCache
+from skinfree.train.checkpoint import has_checkpoint, load_run
+from skinfree.train.config import identity_dict, make_train_config
+from skinfree.train.run import train_frames
+from skinfree.train.trainer import prepare_run
 
 RUN = "run"
 _RUN_DIGEST = ".baseline_digest"
@@ -71,14 +76,10 @@ class ImageVariantConfig:
             raise SkinfreeError("predict_batch must be >= 1")
 
     def fusion_config(self):
-        from skinfree.fusion.fuse import FusionConfig
-
         extra = {k: getattr(self, k) for k in ("init_steps", "fusion_steps") if getattr(self, k) is not None}
         return FusionConfig.preset(self.fusion_preset, **extra)
 
     def train_cfg(self):
-        from skinfree.train.config import make_train_config
-
         # the paper's variants add their residual to the template; the ridge base is per garment name, and
         # these baselines name their per-frame templates (IT + LBS) or have none of ours
         cfg = make_train_config(self.train_config, ["model.base=template", *self.train_overrides])
@@ -137,8 +138,6 @@ class ImageBaseline(TorchBaseline):
         return self.cache.clip_attributes(cid).num_frames
 
     def _open_cache(self, dataset_dir, image_size: int, fov: float, margin: float, enc: dict | None):
-        from skinfree.render.image_dataset import RenderCache
-
         self.cache = RenderCache(dataset_dir, image_size, fov, margin,
                                  encoding=None if enc is None else PositionEncoding.from_dict(enc))
         self.enc = self.cache.encoding()
@@ -146,11 +145,6 @@ class ImageBaseline(TorchBaseline):
     def fit(self, dataset: GarmentDataset, template: str, config: ImageVariantConfig | dict | None = None,
             out_dir: str | Path = "baseline_it", progress: bool = True) -> None:
         """Train f_p and f_n of this variant on the train split of ``template``; save to ``out_dir``."""
-        from skinfree.train.checkpoint import has_checkpoint
-        from skinfree.train.config import identity_dict
-        from skinfree.train.run import train_frames
-        from skinfree.train.trainer import prepare_run
-
         cfg = resolve_config(ImageVariantConfig, config)
         tcfg = cfg.train_cfg()
         out_dir = Path(out_dir)
@@ -193,8 +187,6 @@ class ImageBaseline(TorchBaseline):
         save_baseline(out_dir, self.name, self.config, self.meta, None, self.buffers)
 
     def _load_nets(self, run: Path) -> None:
-        from skinfree.train.checkpoint import load_run
-
         self.nets, _ = load_run(run, "cpu", ("pos", "nrm"))
         self.run_dir = run
 
@@ -209,8 +201,6 @@ class ImageBaseline(TorchBaseline):
     @classmethod
     def load(cls, directory: str | os.PathLike):
         """Read a baseline saved by :meth:`save`."""
-        from skinfree.body import get_body
-
         obj, _ = cls._read_saved(directory)
         obj.body = get_body(obj.meta["body"])
         obj.template = template_from_buffers(obj.buffers, obj.meta)
@@ -225,8 +215,6 @@ class ImageBaseline(TorchBaseline):
     @property
     def fuser(self):
         if getattr(self, "_fuser", None) is None:
-            from skinfree.fusion.fuse import Fuser
-
             self._fuser = Fuser(self.fuse_template(), self.template.faces, self.raster(), self.template.garment_type,
                                 self.config.fusion_config())
         return self._fuser
@@ -242,8 +230,6 @@ class ImageBaseline(TorchBaseline):
     def transfer(self, template_images: dict[str, torch.Tensor], body_images: dict[str, torch.Tensor]
                  ) -> dict[str, torch.Tensor]:
         """Decoded network outputs: ``pos`` (B, V, 3, H, W) metres, ``nrm`` unit normals."""
-        from skinfree.model.network import predict_views
-
         out = {}
         for m in ("pos", "nrm"):
             t, b = template_images[m], body_images[m]
@@ -265,8 +251,6 @@ class ImageBaseline(TorchBaseline):
 
         Not under ``no_grad``: the fusion optimises through the renderer.
         """
-        from skinfree.body.base import BodyOutput
-
         self._require_trained()
         p, tr, s = check_motion(self.body, poses, root_translation, body_shape)
         bo = self.body.forward(p, tr, s)

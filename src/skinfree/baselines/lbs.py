@@ -24,25 +24,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from skinfree.baselines.base import (
-    MLP,
-    PreparedClip,
-    Standardizer,
-    TorchBaseline,
-    check_motion,
-    clear_train_state,
-    config_digest,
-    dataset_body,
-    is_trained,
-    prepare_clips,
-    resolve_config,
-    shapes_vary,
-    template_buffers,
-    template_from_buffers,
-    template_meta,
-    template_shape,
-    train_adam,
-)
+from skinfree.baselines.common import (MLP, PreparedClip, Standardizer, TorchBaseline, check_motion, dataset_body,
+                                       shapes_vary, template_buffers, template_from_buffers, template_meta,
+                                       template_shape, train_adam)
+from skinfree.baselines.store import clear_train_state
+from skinfree.body import get_body
 from skinfree.body.skinning import (
     blend_transforms,
     garment_bones,
@@ -52,7 +38,6 @@ from skinfree.body.skinning import (
     pose_features,
     skinning_transforms,
 )
-from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.garments.fitting import CanonicalBody
@@ -170,8 +155,6 @@ class LBSBaseline(TorchBaseline):
     config_class = LBSConfig
 
     def _build(self) -> None:
-        from skinfree.body import get_body
-
         self.template = template_from_buffers(self.buffers, self.meta)
         self.body = get_body(self.meta["body"])
         self.skin = SkinnedGarment(self.body, self.template, self.buffers["weights"].numpy())
@@ -179,20 +162,10 @@ class LBSBaseline(TorchBaseline):
         self.net = (PoseRegressor(int(self.meta["num_features"]), 3 * n, self.config.hidden, self.config.layers)
                     if self.config.displacement else None)
 
-    def fit(self, dataset: GarmentDataset, template: str, config: LBSConfig | dict | None = None,
-            out_dir: str | Path = "baseline_lbs", progress: bool = True) -> None:
-        """Train on the train split of ``template`` and save to ``out_dir`` (a no-op if already trained there)."""
-        cfg = resolve_config(LBSConfig, config)
-        out_dir = Path(out_dir)
-        clips = prepare_clips(dataset, template, "train")
-        digest = config_digest({"name": self.name, "config": config_to_dict(cfg), "template": template,
-                                "clips": [c.clip_id for c in clips],
-                                "plan": dataset.manifest.get("plan_digest"), "root": str(dataset.root.resolve())})
-        if is_trained(out_dir, self.name, digest):
-            other = type(self).load(out_dir)
-            self.__dict__.update(other.__dict__)
-            return
-        torch.manual_seed(cfg.seed)
+    default_out = "baseline_lbs"
+
+    def _train(self, dataset: GarmentDataset, template: str, cfg: LBSConfig, clips: list[PreparedClip],
+               digest: str, out_dir: Path, progress: bool) -> None:
         body = dataset_body(dataset)
         tpl = dataset.template(template)
         sk = SkinnedGarment(body, tpl)

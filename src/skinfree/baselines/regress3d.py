@@ -25,30 +25,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from skinfree.baselines.base import (
-    MLP,
-    PreparedClip,
-    Standardizer,
-    TorchBaseline,
-    check_motion,
-    clear_train_state,
-    config_digest,
-    dataset_body,
-    is_trained,
-    prepare_clips,
-    resolve_config,
-    shapes_vary,
-    template_buffers,
-    template_from_buffers,
-    template_meta,
-    template_shape,
-    train_adam,
-)
+from skinfree.baselines.common import (MLP, PreparedClip, Standardizer, TorchBaseline, check_motion, dataset_body,
+                                       shapes_vary, template_buffers, template_from_buffers, template_meta,
+                                       template_shape, train_adam)
 from skinfree.baselines.lbs import motion_features
+from skinfree.baselines.store import clear_train_state
+from skinfree.body import get_body
 from skinfree.body.skinning import garment_bones, nearest_skinning_weights
-from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.fusion.losses import displacement_loss, edge_loss
 from skinfree.garments.fitting import CanonicalBody
 from skinfree.geometry.frames import from_body_frame, to_body_frame
 from skinfree.geometry.mesh import mesh_edges, vertex_normals
@@ -218,8 +204,6 @@ def fuse_normals_3d(positions: torch.Tensor, normals: torch.Tensor, faces: torch
     Returns:
         (B, N, 3) fused positions.
     """
-    from skinfree.fusion.losses import displacement_loss, edge_loss
-
     if steps <= 0:
         return positions
     f = torch.as_tensor(faces, dtype=torch.long)
@@ -290,8 +274,6 @@ class _Regress3D(TorchBaseline):
         return PoseMLP(d_pose, n, cfg.hidden, cfg.layers)
 
     def _build(self) -> None:
-        from skinfree.body import get_body
-
         tpl = template_from_buffers(self.buffers, self.meta)
         self._setup(get_body(self.meta["body"]), tpl, self.buffers["anchors"].numpy(),
                     self.buffers["anchor_weights"].numpy())
@@ -306,19 +288,10 @@ class _Regress3D(TorchBaseline):
         return p, n
 
     # -- training ------------------------------------------------------------------------------------
-    def fit(self, dataset: GarmentDataset, template: str, config: Regress3DConfig | dict | None = None,
-            out_dir: str | Path = "baseline_3d", progress: bool = True) -> None:
-        """Train on the train split of ``template`` and save to ``out_dir`` (a no-op if already trained there)."""
-        cfg = resolve_config(self.config_class, config)
-        out_dir = Path(out_dir)
-        clips = prepare_clips(dataset, template, "train")
-        digest = config_digest({"name": self.name, "config": config_to_dict(cfg), "template": template,
-                                "clips": [c.clip_id for c in clips],
-                                "plan": dataset.manifest.get("plan_digest"), "root": str(dataset.root.resolve())})
-        if is_trained(out_dir, self.name, digest):
-            self.__dict__.update(type(self).load(out_dir).__dict__)
-            return
-        torch.manual_seed(cfg.seed)
+    default_out = "baseline_3d"
+
+    def _train(self, dataset: GarmentDataset, template: str, cfg: Regress3DConfig, clips: list[PreparedClip],
+               digest: str, out_dir: Path, progress: bool) -> None:
         body, tpl = dataset_body(dataset), dataset.template(template)
         self.config = cfg
         self._setup(body, tpl)

@@ -8,7 +8,9 @@ import numpy as np
 import roma
 import torch
 
+from skinfree._warp import init_warp
 from skinfree.body.base import BodyModel, BodyOutput
+from skinfree.body.smpl_body import get_smpl_body, is_smpl_spec
 from skinfree.errors import SkinfreeError
 
 # The pelvis-level bone whose transform defines the body's global frame.
@@ -24,8 +26,6 @@ class AnnyBody(BodyModel):
     name = "anny"
 
     def __init__(self, device: str | torch.device = "cpu") -> None:
-        from skinfree._warp import init_warp
-
         init_warp()
         import anny  # imported here: the first build takes ~80 s and caches to disk
 
@@ -99,7 +99,6 @@ def get_body(name: str = "anny", device: str = "cpu") -> BodyModel:
     One instance per model and process."""
     if name == "anny":
         return _cached(str(device))
-    from skinfree.body.smpl_body import get_smpl_body, is_smpl_spec
 
     if is_smpl_spec(name):
         return get_smpl_body(name, str(device))

@@ -42,6 +42,7 @@ import torch
 
 from skinfree.body.base import BodyModel, BodyOutput
 from skinfree.errors import SkinfreeError
+from skinfree.safe_pickle import load_pickle
 
 # Joints of each model type (the bodies are told apart by it).
 NUM_JOINTS = {"smpl": 24, "smplh": 52, "smplx": 55}
@@ -119,8 +120,6 @@ def load_model_arrays(file: Path) -> dict[str, np.ndarray]:
     Raises:
         SkinfreeError: unreadable file, a key missing, or inconsistent sizes (one line naming the problem).
     """
-    from skinfree.safe_pickle import load_pickle
-
     if file.suffix.lower() == ".npz":
         import zipfile
 

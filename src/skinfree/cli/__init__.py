@@ -2,7 +2,7 @@
 
 ``main`` builds the parser; :mod:`~skinfree.cli.data_import`, :mod:`~skinfree.cli.stages`,
 :mod:`~skinfree.cli.evaluate` and :mod:`~skinfree.cli.motion` each add their sub-commands. Handlers import
-the library lazily, so ``skinfree --help`` starts without torch.
+the library lazily, so that ``skinfree --help`` does not load the simulator, fusion or the trainer.
 """
 
 from skinfree.cli.main import build_parser, main

@@ -85,7 +85,7 @@ def _cmd_export(a: argparse.Namespace) -> int:
 
 
 def _cmd_baseline(a: argparse.Namespace) -> int:
-    from skinfree.baselines.base import baseline_names, fit_baseline
+    from skinfree.baselines.registry import baseline_names, fit_baseline
     from skinfree.data.dataset import GarmentDataset
 
     if a.name not in baseline_names():

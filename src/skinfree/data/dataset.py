@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from skinfree.body import get_body
 from skinfree.errors import SkinfreeError
 from skinfree.garments.template import GarmentTemplate, template_path
 from skinfree.io import load_npz, read_json
@@ -155,8 +156,6 @@ class GarmentDataset:
 
     def pose_body(self, clip: ClipRecord):
         """The :class:`~skinfree.body.BodyOutput` of ``clip`` (vertices, bone and root transforms)."""
-        from skinfree.body import get_body
-
         body = get_body(self.manifest.get("body", "anny"))
         clip.motion.check_bones(body.bone_names)
         return body.forward(

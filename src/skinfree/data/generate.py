@@ -15,12 +15,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from skinfree.body import get_body
 from skinfree.data.dataset import DATASET_FORMAT, DATASET_VERSION, GarmentDataset, clip_id
 from skinfree.data.presets import GarmentSpec, Preset, get_preset
+from skinfree.data.realism import update_realism
 from skinfree.errors import SimulationFailed, SkinfreeError
+from skinfree.garments.builtin import builtin_names, make_builtin
 from skinfree.garments.fitting import refit_template
+from skinfree.garments.importer import MESH_SUFFIXES, import_garment
 from skinfree.garments.template import GarmentTemplate, template_path
 from skinfree.io import atomic_save_npz, atomic_write_json, read_json
+from skinfree.motion import MotionClip, builtin_mocap_names, builtin_mocap_path, generate_motion, import_motion
+from skinfree.motion.generators import parse_motion_name
+from skinfree.motion.importer import is_mocap_source
+from skinfree.sim.cloth import SimConfig, drape, simulate
 
 
 def _versions() -> dict[str, str]:
@@ -48,9 +56,6 @@ def parse_shard(spec: str | None) -> tuple[int, int]:
 
 def garment_spec_from_arg(arg: str) -> GarmentSpec:
     """``--garment`` value: a built-in name or a mesh file path."""
-    from skinfree.garments.builtin import builtin_names
-    from skinfree.garments.importer import MESH_SUFFIXES
-
     if arg in builtin_names():
         return GarmentSpec(arg, arg)
     p = Path(arg)
@@ -75,9 +80,6 @@ def motion_record(spec: str) -> dict:
 
     Returns {"motion": clip-name part, "kind", "seed", "amplitude", "source", "start", "end"}.
     """
-    from skinfree.motion import builtin_mocap_names
-    from skinfree.motion.generators import parse_motion_name
-
     base, at, window = spec.partition("@")
     start = end = None
     if at:
@@ -150,9 +152,6 @@ def _motion_digest(spec: str) -> str:
 
 def clip_motion(info: dict, body):
     """The anny :class:`~skinfree.motion.MotionClip` of a planned clip, exactly ``num_frames`` long."""
-    from skinfree.motion import MotionClip, builtin_mocap_path, generate_motion, import_motion
-    from skinfree.motion.importer import is_mocap_source
-
     n, fps, ramp = info["num_frames"], info["fps"], info.get("ramp_s", 0.5)
     kind = info["kind"]
     if kind in ("mocap", "file"):
@@ -178,12 +177,6 @@ def clip_motion(info: dict, body):
 
 def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
     """Build (or reuse) every template; templates are fitted to the first body shape of the preset."""
-    from skinfree.body import get_body
-    from skinfree.garments.builtin import make_builtin
-    from skinfree.garments.importer import import_garment
-
-    from skinfree.sim.cloth import SimConfig, drape
-
     body = get_body()
     shape0 = np.asarray(next(iter(plan.preset.body_shapes.values())), np.float32)
     p = plan.preset
@@ -220,8 +213,6 @@ def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
 
 def write_manifest(plan: Plan, out: Path, templates: dict[str, dict]) -> dict:
     """Write manifest.json, or check the one there describes the same dataset."""
-    from skinfree.sim.cloth import SimConfig
-
     mpath = out / "manifest.json"
     digest = plan.digest()
     if mpath.exists():
@@ -263,9 +254,6 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
 
     Returns a status dict: {"clip", "status": "done"|"failed", "frames", "seconds", "error"?}.
     """
-    from skinfree.body import get_body
-    from skinfree.sim.cloth import SimConfig, simulate
-
     torch.set_num_threads(1)
     ds = GarmentDataset(root)
     info = ds.planned_clips[cid]
@@ -405,7 +393,5 @@ def generate(
         bar.close()
     summary["seconds"] = time.perf_counter() - t0
     if ds.clip_ids():
-        from skinfree.data.realism import update_realism
-
         update_realism(out, stale_only=True)  # garments without finished clips are skipped
     return summary

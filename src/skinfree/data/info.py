@@ -7,6 +7,7 @@ import os
 import numpy as np
 
 from skinfree.data.dataset import GarmentDataset
+from skinfree.data.realism import stale_templates, update_realism
 
 
 def summarize(root: str | os.PathLike) -> dict:
@@ -35,8 +36,6 @@ def summarize(root: str | os.PathLike) -> dict:
 
 def _realism(ds: GarmentDataset) -> dict:
     """Stored realism figures, computed (and stored) first for garments whose figures are missing or stale."""
-    from skinfree.data.realism import stale_templates, update_realism
-
     if not stale_templates(ds):
         return ds.manifest.get("realism", {})
     # a read-only dataset (someone else's) still gets its figures printed, just not stored

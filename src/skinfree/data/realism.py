@@ -25,10 +25,14 @@ import os
 import numpy as np
 import torch
 
+from skinfree.body import get_body
+from skinfree.body.skinning import lbs, nearest_body_vertices, nearest_skinning_weights, skinning_transforms
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.garments.fitting import CanonicalBody
 from skinfree.geometry.mesh import neighbour_mean, vertex_normals
+from skinfree.geometry.sdf import BodySDF
+from skinfree.io import atomic_write_json, read_json
 
 REGIONS = ("torso", "arms", "legs", "head", "other")
 
@@ -71,16 +75,12 @@ def vertex_regions(skinning_weights: np.ndarray | torch.Tensor, bone_names: list
 
 def nearest_vertices(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """(N,) int64 index of the nearest of ``vertices`` (V, 3) to each of ``points`` (N, 3)."""
-    from skinfree.body.skinning import nearest_body_vertices
-
     return nearest_body_vertices(points, vertices)
 
 
 def rest_ease(template_vertices: np.ndarray, body_vertices: np.ndarray, body_faces: np.ndarray) -> np.ndarray:
     """(N,) signed distance in metres (positive outside, winding-number sign) from each garment vertex
     (N, 3) to the body mesh ``body_vertices`` (V, 3), ``body_faces`` (F, 3)."""
-    from skinfree.geometry.sdf import BodySDF
-
     tv = np.asarray(template_vertices, np.float32)
     if tv.ndim != 2 or tv.shape[1] != 3:
         raise SkinfreeError(f"template vertices must be (N, 3), got {tv.shape}")
@@ -114,8 +114,6 @@ def skin_template(
     Returns:
         (T, N, 3) float32 skinned garment vertices, metres.
     """
-    from skinfree.body.skinning import lbs, nearest_skinning_weights, skinning_transforms
-
     tv = np.asarray(template_vertices, np.float32)
     if tv.ndim != 2 or tv.shape[1] != 3:
         raise SkinfreeError(f"template vertices must be (N, 3), got {tv.shape}")
@@ -205,8 +203,6 @@ def compute_realism(
         A JSON-ready dict of plain floats and ints.
     """
     from tqdm import tqdm
-
-    from skinfree.body import get_body
 
     if max_frames_per_clip is not None and max_frames_per_clip < 1:
         raise SkinfreeError(f"max_frames_per_clip must be at least 1, got {max_frames_per_clip}")
@@ -298,8 +294,6 @@ def update_realism(
     Returns:
         template name -> figures, for every template that has figures (computed now or stored before).
     """
-    from skinfree.io import atomic_write_json, read_json
-
     ds = GarmentDataset(root)
     names = stale_templates(ds) if stale_only else [n for n in ds.template_names if ds.clip_ids(template=n)]
     realism = dict(ds.manifest.get("realism", {}))

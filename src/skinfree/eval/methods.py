@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skinfree.baselines.base import predict_baseline
+from skinfree.baselines.registry import predict_baseline
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.fusion.fuse import FusionConfig

@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from skinfree.errors import SkinfreeError
 from skinfree.geometry.mesh import mesh_edges
+from skinfree.geometry.sdf import BodySDF
 
 MM = 1000.0
 
@@ -210,8 +211,6 @@ def penetration(
         body_vertices: (T, V, 3) posed body vertices, metres, same frames.
         body_faces: (F, 3) body triangles.
     """
-    from skinfree.geometry.sdf import BodySDF
-
     gv = _seq(garment, "garment")
     bv = _seq(body_vertices, "body")
     if gv.shape[0] != bv.shape[0]:

@@ -29,6 +29,7 @@ import scipy.sparse.linalg as spla
 import torch
 
 from skinfree.errors import SkinfreeError
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.render.raster import TemplateRaster
 
 
@@ -129,7 +130,6 @@ class LinearFusion:
         """(B, N, 3) vertices refined by the linear normal constraints, starting from ``x0`` (B, N, 3)."""
         if self.normal_weight <= 0 or len(self.normal_edges) == 0:
             return x0
-        from skinfree.geometry.mesh import vertex_normals
 
         nbar = vertex_normals(torch.from_numpy(self.template)[None], torch.from_numpy(self.faces))[0].numpy()
         n = self.read(nrm_images, nbar, self.a @ nbar)

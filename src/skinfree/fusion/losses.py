@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import torch
 import warp as wp
+from skinfree._warp import init_warp
 
 _EPS = 1e-12
 
@@ -86,7 +87,6 @@ class _NormalL1(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        from skinfree._warp import init_warp
 
         init_warp()
         p, b, _ = rendered.shape

@@ -13,8 +13,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from skinfree.body import get_body
 from skinfree.errors import SkinfreeError
+from skinfree.fusion.fuse import Fuser, FusionConfig
+from skinfree.geometry.frames import from_body_frame, to_body_frame
 from skinfree.io import read_json
+from skinfree.model.predictor import TransferPredictor
+from skinfree.render.encoding import PositionEncoding, decode_normals
+from skinfree.render.image_dataset import RenderCache
+from skinfree.train.checkpoint import load_run
 from skinfree.train.run import RUN_DATA_FILE, run_templates
 
 @dataclass
@@ -48,12 +55,6 @@ class GarmentPredictor:
     """
 
     def __init__(self, run_dir, dataset_dir=None, fusion=None, device: str = "cpu") -> None:
-        from skinfree.fusion.fuse import FusionConfig
-        from skinfree.model.predictor import TransferPredictor
-        from skinfree.train.checkpoint import load_run
-        from skinfree.render.encoding import PositionEncoding
-        from skinfree.render.image_dataset import RenderCache
-
         run = Path(run_dir)
         meta_path = run / RUN_DATA_FILE
         if not meta_path.exists():
@@ -78,8 +79,6 @@ class GarmentPredictor:
         return self.cache.dataset
 
     def _fuser(self, template: str):
-        from skinfree.fusion.fuse import Fuser
-
         if template not in self._fusers:
             tpl = self.dataset.template(template)
             self._fusers[template] = Fuser(self.cache.template_vertices(template), tpl.faces,
@@ -90,8 +89,6 @@ class GarmentPredictor:
                        body_shape=None) -> dict[str, torch.Tensor]:
         """Network outputs for posed bodies: ``pos`` (T, V, 3, H, W) metres in the body frame and ``nrm``
         (T, V, 3, H, W) unit normals."""
-        from skinfree.render.encoding import decode_normals
-
         if template not in self.templates:
             raise SkinfreeError(f"{self.run} was trained on {', '.join(self.templates)}, not on {template!r}")
         bimg = self.cache.render_body_images(body_vertices, root_transform, template, body_shape)
@@ -119,9 +116,6 @@ class GarmentPredictor:
         import time
 
         from tqdm import tqdm
-
-        from skinfree.body import get_body
-        from skinfree.geometry.frames import from_body_frame, to_body_frame
 
         if template not in self.dataset.template_names:
             raise SkinfreeError(f"the run's dataset has no garment {template!r} (has: {self.dataset.template_names})")

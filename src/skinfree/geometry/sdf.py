@@ -22,6 +22,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from skinfree._warp import init_warp
 from skinfree.errors import SkinfreeError
 
 SIGN_MODES = ("cached", "winding", "normal")
@@ -40,8 +41,6 @@ def _quiet_warp() -> Iterator[None]:
 
 
 def _init_warp() -> None:
-    from skinfree._warp import init_warp
-
     init_warp()
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
+from skinfree.motion.retarget import SourceMotion
 
 _CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _NUM = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
@@ -291,8 +292,6 @@ def bvh_to_source(bvh: BvhMotion):
     Rotations are conjugated by the axis change (``C R C^T``), offsets and translations rotated (``C t``);
     lengths stay in file units (the retargeting scales by leg length).
     """
-    from skinfree.motion.retarget import SourceMotion
-
     c = BVH_TO_WORLD
     rot = c @ bvh.local_rotations() @ c.T
     tr = bvh.local_translations() @ c.T

@@ -9,8 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from skinfree.body import get_body
 from skinfree.errors import SkinfreeError
 from skinfree.io import load_npz
+from skinfree.motion.amass import is_amass_npz, read_amass
+from skinfree.motion.bvh import bvh_to_source, read_bvh
 from skinfree.motion.clip import MotionClip
 from skinfree.motion.retarget import (
     JointMap,
@@ -43,17 +46,12 @@ def builtin_mocap_path(name: str) -> Path:
 
 def is_mocap_source(spec: str | os.PathLike) -> bool:
     """Whether ``spec`` names something :func:`import_motion` reads: a .bvh, an AMASS .npz or a built-in name."""
-    from skinfree.motion.amass import is_amass_npz
-
     s = str(spec)
     return s in builtin_mocap_names() or Path(s).suffix.lower() == ".bvh" or is_amass_npz(s)
 
 
 def load_source(spec: str | os.PathLike) -> SourceMotion:
     """Read a BVH file, an AMASS ``.npz`` or a built-in clip name as a :class:`SourceMotion` (our axes)."""
-    from skinfree.motion.amass import is_amass_npz, read_amass
-    from skinfree.motion.bvh import bvh_to_source, read_bvh
-
     s = str(spec)
     if s in builtin_mocap_names() and not Path(s).exists():
         return bvh_to_source(read_bvh(builtin_mocap_path(s)))
@@ -74,8 +72,6 @@ def load_source(spec: str | os.PathLike) -> SourceMotion:
 
 
 def _body_for(bone_names_or_body):
-    from skinfree.body import get_body
-
     if isinstance(bone_names_or_body, (list, tuple)):
         body = get_body("anny")
         if list(bone_names_or_body) != list(body.bone_names):

@@ -143,7 +143,7 @@ def _train_unit(method: str, garment: str, data: str, out: str, cfg: BenchmarkCo
         resume = (Path(out) / "config.json").exists()
         train_run(out, data, cfg.train_config, over, resume=resume, modality="both", quiet=True)
     else:
-        from skinfree.baselines.base import fit_baseline
+        from skinfree.baselines.registry import fit_baseline
 
         conf: dict = {}
         if m.role in IMAGE_BASELINES:
@@ -167,7 +167,7 @@ def fingerprint(folder: Path, fusion: str = "full", fusion_overrides: list[str] 
     """Identity of a cached prediction's source (None while the model is unfinished): the trained model's
     weights and the settings of the fusion preset ``fusion``, so a retrained model or a changed fusion
     default (say, after an upgrade) has its predictions redone."""
-    from skinfree.baselines.base import config_digest
+    from skinfree.baselines.store import config_digest
     from skinfree.config import config_to_dict
     from skinfree.fusion.fuse import FusionConfig
 

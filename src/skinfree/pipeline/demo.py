@@ -70,7 +70,7 @@ def run_demo(
         done(name)
 
     # 3. baseline
-    from skinfree.baselines.base import fit_baseline
+    from skinfree.baselines.registry import fit_baseline
 
     stage("fit LBS")
     template = _only_template(data)

@@ -16,6 +16,7 @@ import torch
 
 from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_path
+from skinfree.render.image_dataset import RenderCache
 
 # Written per frame: (item key, file stem). Template images are constant per template: contact sheet only.
 FRAME_IMAGES = ("body_pos", "body_nrm", "target_pos", "target_nrm")
@@ -71,8 +72,6 @@ def render_frame_images(
     Returns:
         The paths written, contact sheet last.
     """
-    from skinfree.render.image_dataset import RenderCache
-
     cache = RenderCache(dataset_dir, resolution=resolution)
     if clip not in cache.dataset.planned_clips:
         known = ", ".join(sorted(cache.dataset.clip_ids())[:5]) or "none finished"

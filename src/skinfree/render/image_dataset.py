@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from skinfree.body import get_body
+from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.geometry.frames import to_body_frame
 from skinfree.geometry.mesh import vertex_normals
@@ -143,8 +145,6 @@ class RenderCache:
         margin: float = 0.05,
         encoding: PositionEncoding | None = None,
     ) -> None:
-        from skinfree.data.dataset import GarmentDataset
-
         self.dataset = dataset if isinstance(dataset, GarmentDataset) else GarmentDataset(dataset)
         self.resolution = int(resolution)
         if self.resolution < 4:
@@ -163,8 +163,6 @@ class RenderCache:
     # -- body -----------------------------------------------------------------------------------
     @property
     def body(self):
-        from skinfree.body import get_body
-
         return get_body(self.dataset.manifest.get("body", "anny"))
 
     def _rest(self, body_shape: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from skinfree.errors import SkinfreeError
+from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_save_npz, load_npz
 from skinfree.render.cameras import Camera, cameras_from_dicts, cameras_to_dicts
 
@@ -145,7 +146,6 @@ class TemplateRaster:
     def _taps(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if self.vertices is None:
             raise SkinfreeError("this template raster has no vertices (rebuild it with rasterize_template)")
-        from skinfree.geometry.mesh import vertex_normals
 
         v = self.vertices.to(torch.float64)
         nrm = vertex_normals(v, self.faces)

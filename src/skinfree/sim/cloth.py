@@ -15,6 +15,7 @@ import numpy as np
 
 from skinfree.errors import SimulationFailed
 from skinfree.garments.template import GarmentTemplate
+from skinfree.sim.fabric import GARMENT_FABRIC, get_fabric, mean_edge_length
 from skinfree.sim.quality import BodySDF, frame_quality
 
 
@@ -71,8 +72,6 @@ class SimResult:
 
 def material(template: GarmentTemplate, cfg: SimConfig) -> dict[str, float]:
     """newton material settings for ``template``: its fabric's values unless ``cfg`` overrides them."""
-    from skinfree.sim.fabric import GARMENT_FABRIC, get_fabric, mean_edge_length
-
     fab = get_fabric(cfg.fabric or template.fabric or GARMENT_FABRIC.get(template.garment_type, "cotton_jersey"))
     edge = mean_edge_length(template.sewn_vertices, template.faces)
     pick = lambda v, d: float(d if v is None else v)  # noqa: E731

@@ -22,8 +22,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from skinfree.config import read_config
 from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_path, atomic_write_json, read_json
+from skinfree.model.network import MODALITIES, TransferNet
+from skinfree.train.config import TrainConfig
 
 FILES = ("model.safetensors", "optim.pt", "state.json")
 FORMAT = "skinfree-transfer-net"
@@ -174,10 +177,6 @@ def load_run(run_dir: str | os.PathLike, device: str | torch.device = "cpu",
         ``({"pos": TransferNet, "nrm": TransferNet}, TrainConfig)`` with the modalities that were
         trained (or those asked for; a missing one is a SkinfreeError).
     """
-    from skinfree.config import read_config
-    from skinfree.model.network import MODALITIES, TransferNet
-    from skinfree.train.config import TrainConfig
-
     run = Path(run_dir)
     if not (run / "config.json").exists():
         raise SkinfreeError(f"{run} is not a training run (no config.json)")

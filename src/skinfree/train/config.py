@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from skinfree.config import config_from_dict, config_to_dict, load_config
+from skinfree.config import apply_overrides, config_from_dict, config_to_dict, load_config
 from skinfree.errors import SkinfreeError
 from skinfree.model.config import ModelConfig, cpu_model_config
 
@@ -131,8 +131,6 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
     path = resolve_config_path(config)
     if path is None and config is not None:  # preset without the repository's configs/ folder
         base = config_to_dict(PRESETS[str(config)]())
-        from skinfree.config import apply_overrides
-
         return config_from_dict(TrainConfig, apply_overrides(base, list(overrides)))
     return load_config(TrainConfig, path, overrides)
 

@@ -13,7 +13,9 @@ from typing import Any, Iterator, Sequence
 import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.render.image_dataset import FrameImageDataset
 
 META_KEYS = ("template", "clip_id", "frame")
 
@@ -137,12 +139,6 @@ def build_frame_datasets(data_dir: str | os.PathLike, image_size: int, val_split
                          templates: list[str] | None = None) -> tuple[Dataset, Dataset | None]:
     """Training (split ``train``) and validation datasets of rendered frames from a dataset folder,
     restricted to the garments ``templates`` (None: all)."""
-    from skinfree.data.dataset import GarmentDataset
-
-    try:
-        from skinfree.render.image_dataset import FrameImageDataset
-    except ImportError as e:  # pragma: no cover - the renderer is part of the package
-        raise SkinfreeError(f"the frame renderer is unavailable ({e})") from None
     ds = GarmentDataset(data_dir)
     if templates is not None:
         unknown = sorted(set(templates) - set(ds.template_names))

@@ -21,6 +21,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_path, atomic_write_bytes
 from skinfree.viz.meshplot import BODY_COLOR, GARMENT_COLOR
 from skinfree.viz.sequence import GarmentSequence
+from skinfree.viz.video import render_comparison_video
 from skinfree.viz.zbuffer import vertex_normals
 
 EXPORT_FORMATS = ("obj", "ply", "glb", "mp4", "gif")
@@ -233,6 +234,5 @@ def export_sequence(
             raise SkinfreeError(f"output {target} does not end in .{fmt} (the format asked for)")
     if fmt == "glb":
         return [export_glb(seq, target, with_body=with_body)]
-    from skinfree.viz.video import render_comparison_video
 
     return [render_comparison_video(seq, target, views=views, progress=progress)]

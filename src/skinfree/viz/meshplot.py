@@ -6,6 +6,7 @@ import os
 from typing import Sequence
 
 import matplotlib
+from skinfree.io import atomic_path
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -71,8 +72,6 @@ def save_preview(
     dpi: int = 110,
 ) -> None:
     """Save a grid: one column per (title, body_v, body_f, garment_v, garment_f) frame, one row per view."""
-    from skinfree.io import atomic_path
-
     fig, axes = plt.subplots(len(views), len(frames), figsize=(2.6 * len(frames), 3.6 * len(views)), squeeze=False)
     for c, (title, bv, bf, gv, gf) in enumerate(frames):
         for r, view in enumerate(views):

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from skinfree.body import get_body
 from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_save_npz, load_npz
 
@@ -182,8 +183,6 @@ class GarmentSequence:
         ``vertices`` are the simulated (ground-truth) garment; ``gt_vertices`` is left empty (comparing the
         simulation with itself says nothing); the posed body is rebuilt from the clip's motion.
         """
-        from skinfree.body import get_body
-
         clip = dataset.load_clip(clip_id)
         template = dataset.template(clip.template)
         body = get_body(dataset.manifest.get("body", "anny"))

@@ -33,8 +33,10 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 
+from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
-from skinfree.eval.methods import prediction_path, safe_label
+from skinfree.io import load_npz, read_json
+from skinfree.viz.colormap import error_colors, nice_max
 from skinfree.viz.sequence import SEQUENCE_FORMAT, GarmentSequence
 
 if TYPE_CHECKING:
@@ -137,8 +139,6 @@ def _face_bins(err_mm: np.ndarray, faces: np.ndarray, vmax_mm: float) -> np.ndar
 
 def _bin_colors(vmax_mm: float) -> list[tuple[int, int, int]]:
     """RGB 0..255 of each colour level: the error colour map at the middle of the level."""
-    from skinfree.viz.colormap import error_colors
-
     mids = (np.arange(ERROR_BINS) + 0.5) / ERROR_BINS * vmax_mm
     return [tuple(int(round(c * 255)) for c in rgb) for rgb in error_colors(mids, vmax_mm)]
 
@@ -313,8 +313,6 @@ def build_viewer(
     the error colour scale (default: the largest error of every prediction and frame, rounded up to a readable
     number). Bad inputs and a port in use raise a one-line :class:`SkinfreeError` before anything starts.
     """
-    from skinfree.viz.colormap import nice_max
-
     cols = make_columns(sequence, compare)
     errs = [c.errors_mm for c in cols if c.errors_mm is not None]
     vmax = None
@@ -491,8 +489,6 @@ def _load_sequence_file(path: Path) -> GarmentSequence:
 
 
 def _sequences_in(folder: Path) -> list[Path]:
-    from skinfree.io import load_npz
-
     out = []
     for f in sorted(folder.glob("*.npz")):
         try:
@@ -527,8 +523,6 @@ def _pick_in_folder(folder: Path, clip: str | None) -> Path:
 
 def clip_sequence(data: Path, cid: str) -> GarmentSequence:
     """The simulated clip ``cid`` of dataset ``data`` (ground truth + posed body) as a sequence."""
-    from skinfree.data.dataset import GarmentDataset
-
     ds = GarmentDataset(data)
     if cid not in ds.planned_clips:
         raise SkinfreeError(f"dataset {data} has no clip {cid!r}: is it the evaluated dataset?")
@@ -539,8 +533,6 @@ class _Evaluation:
     """An evaluation folder: its methods, clips, cached predictions and the dataset they were made on."""
 
     def __init__(self, root: Path, data: Path | None) -> None:
-        from skinfree.io import read_json
-
         self.root = root
         try:
             self.results = read_json(root / "metrics.json")
@@ -552,8 +544,6 @@ class _Evaluation:
         self.data = self._dataset(data)
 
     def _dataset(self, data: Path | None) -> Path:
-        from skinfree.io import read_json
-
         tries = [data] if data is not None else []
         if data is None:
             if self.results.get("dataset"):
@@ -570,6 +560,9 @@ class _Evaluation:
         raise SkinfreeError(f"cannot find the dataset evaluated in {self.root}: name it with --data DATASET")
 
     def label_of(self, name: str) -> str | None:
+        # eval.methods pulls in fusion and the networks; `skinfree --help` imports this module for its defaults
+        from skinfree.eval.methods import safe_label
+
         for lab in self.labels:
             if name in (lab, safe_label(lab)):
                 return lab
@@ -585,7 +578,7 @@ class _Evaluation:
         return clip
 
     def sequences(self, cid: str, labels: list[str]) -> list[GarmentSequence]:
-        from skinfree.io import load_npz
+        from skinfree.eval.methods import prediction_path  # see label_of
 
         clip = clip_sequence(self.data, cid)
         out = []
@@ -660,8 +653,6 @@ def resolve_inputs(
 def _compare_file(p: Path, main: GarmentSequence, clip: str | None) -> GarmentSequence:
     """A ``--compare`` path: a sequence file or folder, or an evaluation's cached prediction (its vertices
     are shown on the main sequence's faces and body)."""
-    from skinfree.io import load_npz
-
     if not p.exists():
         raise SkinfreeError(f"--compare {p} does not exist")
     if p.is_dir():

@@ -34,10 +34,16 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from skinfree.body import get_body
+from skinfree.body.skinning import inverse_lbs, nearest_body_vertices, skinning_transforms
+from skinfree.body.smpl_body import SmplBody
 from skinfree.data.dataset import DATASET_FORMAT, DATASET_VERSION, GarmentDataset, clip_id
+from skinfree.data.realism import update_realism
 from skinfree.errors import SkinfreeError
 from skinfree.garments.template import GarmentTemplate, template_path
+from skinfree.geometry.sdf import BodySDF
 from skinfree.io import atomic_save_npz, atomic_write_json, read_json
+from skinfree.sim.quality import frame_quality
 
 # A garment whose vertices lie farther than this (median, metres) from the body was not simulated on it.
 MAX_MEDIAN_DISTANCE = 0.10
@@ -215,8 +221,6 @@ def build_template(name: str, body, data: SequenceData, shape: np.ndarray, up: s
     """
     from scipy.spatial import cKDTree
 
-    from skinfree.body.skinning import inverse_lbs, nearest_body_vertices, skinning_transforms
-
     kind, loose = garment_kind(name)
     t = len(data.poses)
     if not 0 <= frame < t:
@@ -258,9 +262,6 @@ def clip_quality(body, poses: np.ndarray, root: np.ndarray, shape: np.ndarray, g
                  template: GarmentTemplate) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
     """Posed body vertices (T, V, 3) and the per-frame quality figures a simulation records (each (T,)):
     ``inside_fraction``, ``max_depth_m`` and ``max_stretch`` (edge length over the template's)."""
-    from skinfree.geometry.sdf import BodySDF
-    from skinfree.sim.quality import frame_quality
-
     bv = body.forward(torch.from_numpy(poses), torch.from_numpy(root), shape).vertices
     edges = template.edges()
     rest_len = np.linalg.norm(template.vertices[edges[:, 0]] - template.vertices[edges[:, 1]], axis=1)
@@ -352,9 +353,6 @@ def import_dataset(reader: Reader, source: str | os.PathLike, out: str | os.Path
         {"done": [clip ids written now], "skipped": finished before, "seconds": s}.
     """
     from tqdm import tqdm
-
-    from skinfree.body import get_body
-    from skinfree.body.smpl_body import SmplBody
 
     opts = opts or ImportOptions()
     opts.check()
@@ -453,7 +451,5 @@ def import_dataset(reader: Reader, source: str | os.PathLike, out: str | os.Path
     bar.close()
     summary["seconds"] = time.perf_counter() - t0
     if ds.clip_ids():
-        from skinfree.data.realism import update_realism
-
         update_realism(out, stale_only=True)
     return summary

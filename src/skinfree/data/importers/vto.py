@@ -29,6 +29,7 @@ import numpy as np
 
 from skinfree.data.importers.common import SequenceData, SourceSequence
 from skinfree.errors import SkinfreeError
+from skinfree.safe_pickle import load_pickle
 
 
 def _text(v, default: str) -> str:
@@ -70,8 +71,6 @@ def read_vto_file(path: Path) -> dict:
         SkinfreeError: not a restricted-safe pickle, not a dict, a key missing, wrong shapes, frame counts that
             differ between poses and vertices, non-finite values.
     """
-    from skinfree.safe_pickle import load_pickle
-
     d = load_pickle(path)
     if not isinstance(d, dict):
         raise SkinfreeError(f"{path} is not a VTO sequence: it holds a {type(d).__name__}, not a dict")

@@ -1,90 +1,28 @@
-"""What every baseline shares: the interface, the registry, training data, checkpoints and the Adam loop.
+"""What the baselines' implementations share: training clips, small networks, the Adam loop, save/load plumbing.
 
-A trained baseline is a folder::
-
-    OUT/baseline.json          name, config, metadata (written last: its presence means "trained")
-    OUT/model.safetensors      network weights (``net.*``) and fixed arrays (``buf.*``: template, weights...)
-    OUT/.train_state.*         optimiser state while training (resumed after a kill, removed when done)
+The folder format is :mod:`skinfree.baselines.store`; names and entry points are :mod:`skinfree.baselines.registry`.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import importlib
-import json
 import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 import torch
 from torch import nn
 
+from skinfree.baselines.store import (config_digest, is_trained, load_train_state, read_baseline, resolve_config,
+                                     save_baseline, save_train_state)
+from skinfree.body import get_body
 from skinfree.body.base import BodyModel, BodyOutput
 from skinfree.config import config_from_dict, config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.garments.template import GarmentTemplate
-from skinfree.io import atomic_path, atomic_write_json, read_json
-
-FORMAT = "skinfree-baseline"
-VERSION = 1
-_JSON = "baseline.json"
-_WEIGHTS = "model.safetensors"
-_STATE = ".train_state.safetensors"
-_STATE_JSON = ".train_state.json"
-
-
-@runtime_checkable
-class Baseline(Protocol):
-    """A garment-animation method the paper compares against.
-
-    ``fit`` trains on the train-split clips of one template and checkpoints into ``out_dir``;
-    ``predict`` maps a body motion to world-frame garment vertices in metres.
-    """
-
-    name: str
-
-    def fit(self, dataset: GarmentDataset, template: str, config: Any, out_dir: Path, progress: bool = True) -> None:
-        ...
-
-    def predict(self, poses: np.ndarray, root_translation: np.ndarray, body_shape: np.ndarray) -> np.ndarray:
-        ...
-
-    def save(self, directory: Path) -> None:
-        ...
-
-    @classmethod
-    def load(cls, directory: Path) -> "Baseline":
-        ...
-
-
-# name -> "module:Class" (imported on demand: the image baselines pull in timm and the renderer)
-_REGISTRY: dict[str, str] = {
-    "lbs": "skinfree.baselines.lbs:LBSBaseline",
-    "mlp3d": "skinfree.baselines.regress3d:MLP3DBaseline",
-    "gcn3d": "skinfree.baselines.regress3d:GCN3DBaseline",
-    "it_lbs": "skinfree.baselines.image_lbs:ITLBSBaseline",
-    "lbs_it": "skinfree.baselines.image_lbs:LBSITBaseline",
-    "auto_uv": "skinfree.baselines.auto_uv:AutoUVBaseline",
-}
-
-
-def baseline_names() -> list[str]:
-    """Names accepted by :func:`get_baseline`."""
-    return list(_REGISTRY)
-
-
-def get_baseline(name: str) -> type:
-    """The baseline class called ``name`` (see :func:`baseline_names`)."""
-    if name not in _REGISTRY:
-        raise SkinfreeError(f"unknown baseline {name!r} (available: {', '.join(_REGISTRY)})")
-    mod, cls = _REGISTRY[name].split(":")
-    return getattr(importlib.import_module(mod), cls)
-
 
 # --------------------------------------------------------------------------------------------- data
 @dataclass
@@ -110,8 +48,6 @@ class PreparedClip:
 
 def dataset_body(dataset: GarmentDataset) -> BodyModel:
     """The body model a dataset was simulated with."""
-    from skinfree.body import get_body
-
     return get_body(dataset.manifest.get("body", "anny"))
 
 
@@ -231,118 +167,6 @@ class Standardizer(nn.Module):
         return (x - self.mean) / self.std
 
 
-# --------------------------------------------------------------------------------------------- checkpoints
-def config_digest(obj: Any) -> str:
-    """A short hash of a JSON-able object (settings + data), to tell whether a trained folder is current."""
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def resolve_config(cls: type, config: Any) -> Any:
-    """``config`` as an instance of dataclass ``cls``: None -> defaults, a dict -> parsed (unknown keys fail)."""
-    if config is None:
-        return cls()
-    if isinstance(config, cls):
-        return config
-    if isinstance(config, dict):
-        return config_from_dict(cls, config)
-    raise SkinfreeError(f"a {cls.__name__} config must be a mapping, got {type(config).__name__}")
-
-
-def save_baseline(directory: str | os.PathLike, name: str, config: Any, meta: dict,
-                  net: nn.Module | None, buffers: dict[str, torch.Tensor]) -> None:
-    """Write ``model.safetensors`` then ``baseline.json`` (each atomically; the JSON marks completion)."""
-    from safetensors.torch import save_file
-
-    d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
-    tensors = {f"buf.{k}": v.detach().cpu().contiguous() for k, v in buffers.items()}
-    if net is not None:
-        tensors.update({f"net.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()})
-    with atomic_path(d / _WEIGHTS) as tmp:
-        save_file(tensors, str(tmp), metadata={"format": FORMAT, "baseline": name})
-    cfg = config_to_dict(config) if dataclasses.is_dataclass(config) else config
-    atomic_write_json(d / _JSON, {"format": FORMAT, "version": VERSION, "name": name, "config": cfg, "meta": meta})
-
-
-def read_baseline(directory: str | os.PathLike) -> tuple[dict, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
-    """(json, net state, buffers) of a trained baseline folder, or a one-line error."""
-    from safetensors.torch import load_file
-
-    d = Path(directory)
-    if not (d / _JSON).exists():
-        raise SkinfreeError(f"{d} holds no trained baseline (no {_JSON}; was training finished?)")
-    info = read_json(d / _JSON)
-    if info.get("format") != FORMAT:
-        raise SkinfreeError(f"{d / _JSON} is not a skinfree baseline")
-    if info.get("version") != VERSION:
-        raise SkinfreeError(f"{d} was written by baseline format version {info.get('version')}, expected {VERSION}")
-    try:
-        tensors = load_file(str(d / _WEIGHTS))
-    except FileNotFoundError:
-        raise SkinfreeError(f"{d / _WEIGHTS} is missing") from None
-    except Exception as e:  # safetensors raises its own error types for a truncated file
-        raise SkinfreeError(f"{d / _WEIGHTS} is corrupt ({type(e).__name__}: {e})") from None
-    net = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
-    bufs = {k[4:]: v for k, v in tensors.items() if k.startswith("buf.")}
-    return info, net, bufs
-
-
-def load_any(directory: str | os.PathLike):
-    """Load whichever baseline ``directory`` holds."""
-    info, _, _ = read_baseline(directory)
-    return get_baseline(info["name"]).load(Path(directory))
-
-
-def is_trained(directory: str | os.PathLike, name: str, digest: str) -> bool:
-    """True if ``directory`` already holds baseline ``name`` trained with the same settings and data."""
-    p = Path(directory) / _JSON
-    if not p.exists():
-        return False
-    try:
-        info = read_json(p)
-    except SkinfreeError:
-        return False
-    return info.get("name") == name and info.get("meta", {}).get("digest") == digest
-
-
-# --------------------------------------------------------------------------------------------- training
-def _save_train_state(d: Path, net: nn.Module, opt: torch.optim.Optimizer, step: int, digest: str,
-                      losses: list[float]) -> None:
-    from safetensors.torch import save_file
-
-    sd = opt.state_dict()
-    tensors = {f"net.{k}": v.detach().contiguous() for k, v in net.state_dict().items()}
-    for i, st in sd["state"].items():
-        for k, v in st.items():
-            tensors[f"opt.{i}.{k}"] = torch.as_tensor(v).detach().contiguous()
-    with atomic_path(d / _STATE) as tmp:
-        save_file(tensors, str(tmp))
-    atomic_write_json(d / _STATE_JSON, {"step": step, "digest": digest, "losses": losses,
-                                        "param_groups": sd["param_groups"]})
-
-
-def _load_train_state(d: Path, net: nn.Module, opt: torch.optim.Optimizer, digest: str) -> tuple[int, list[float]]:
-    from safetensors.torch import load_file
-
-    if not (d / _STATE_JSON).exists() or not (d / _STATE).exists():
-        return 0, []
-    try:
-        info = read_json(d / _STATE_JSON)
-        if info.get("digest") != digest:
-            return 0, []  # another config or data: start afresh
-        t = load_file(str(d / _STATE))
-        net.load_state_dict({k[4:]: v for k, v in t.items() if k.startswith("net.")})
-        state: dict[int, dict] = {}
-        for k, v in t.items():
-            if k.startswith("opt."):
-                _, i, name = k.split(".", 2)
-                state.setdefault(int(i), {})[name] = v
-        opt.load_state_dict({"state": state, "param_groups": info["param_groups"]})
-        return int(info["step"]), list(info.get("losses", []))
-    except Exception:  # a corrupt state only costs the progress, never the run
-        return 0, []
-
-
 def train_adam(net: nn.Module, loss_fn: Callable[[torch.Generator], torch.Tensor], *, steps: int, lr: float,
                out_dir: Path, digest: str, weight_decay: float = 0.0, min_lr_ratio: float = 0.05,
                warmup: int = 50, seed: int = 0, ckpt_every: int = 250, progress: bool = True,
@@ -357,7 +181,7 @@ def train_adam(net: nn.Module, loss_fn: Callable[[torch.Generator], torch.Tensor
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
-    start, losses = _load_train_state(out_dir, net, opt, digest)
+    start, losses = load_train_state(out_dir, net, opt, digest)
 
     def lr_at(s: int) -> float:
         if s < warmup:
@@ -383,61 +207,11 @@ def train_adam(net: nn.Module, loss_fn: Callable[[torch.Generator], torch.Tensor
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3g}")
         bar.update(1)
         if ckpt_every and (s + 1) % ckpt_every == 0 and s + 1 < steps:
-            _save_train_state(out_dir, net, opt, s + 1, digest, losses)
+            save_train_state(out_dir, net, opt, s + 1, digest, losses)
     bar.close()
     net.eval()
     return losses
 
-
-def clear_train_state(out_dir: Path) -> None:
-    """Remove the optimiser state left for resuming (once the finished baseline is saved)."""
-    for f in (_STATE, _STATE_JSON):
-        (Path(out_dir) / f).unlink(missing_ok=True)
-
-
-# --------------------------------------------------------------------------------------------- entry points
-def fit_baseline(name: str, dataset_dir: str | os.PathLike, template: str, out_dir: str | os.PathLike,
-                     config: dict | str | os.PathLike | None = None, overrides: list[str] | tuple[str, ...] = (),
-                     progress: bool = True) -> Path:
-    """Train baseline ``name`` on the train split of ``template`` in ``dataset_dir``; returns ``out_dir``.
-
-    Args:
-        config: a dict, a YAML file path, or None for the baseline's defaults.
-        overrides: ``key=value`` strings applied on top (``skinfree.config`` syntax).
-    """
-    from skinfree.config import apply_overrides
-
-    cls = get_baseline(name)
-    data: dict = {}
-    if isinstance(config, (str, os.PathLike)):
-        import yaml
-
-        try:
-            data = yaml.safe_load(Path(config).read_text()) or {}
-        except FileNotFoundError:
-            raise SkinfreeError(f"config file {config} does not exist") from None
-        except yaml.YAMLError as e:
-            raise SkinfreeError(f"config file {config} is not valid YAML ({e})") from None
-    elif isinstance(config, dict):
-        data = dict(config)
-    elif config is not None:
-        raise SkinfreeError(f"config must be a mapping or a YAML path, got {type(config).__name__}")
-    data = apply_overrides(data, list(overrides))
-    cfg = config_from_dict(cls.config_class, data)
-    ds = GarmentDataset(dataset_dir)
-    out = Path(out_dir)
-    cls().fit(ds, template, cfg, out, progress=progress)
-    return out
-
-
-def predict_baseline(out_dir: str | os.PathLike, poses: np.ndarray, root_translation: np.ndarray,
-                     body_shape: np.ndarray) -> np.ndarray:
-    """(T, N, 3) float32 world-frame garment vertices (metres) from the baseline trained in ``out_dir``.
-
-    Args:
-        poses: (T, J, 3) axis-angle pose parameters; root_translation: (T, 3) metres; body_shape: (S,).
-    """
-    return load_any(out_dir).predict(poses, root_translation, body_shape)
 
 
 class TorchBaseline:
@@ -445,12 +219,44 @@ class TorchBaseline:
 
     name: ClassVar[str] = ""
     config_class: ClassVar[type] = object
+    default_out: ClassVar[str] = "baseline"
 
     def __init__(self) -> None:
         self.config: Any = None
         self.meta: dict = {}
         self.buffers: dict[str, torch.Tensor] = {}
         self.net: nn.Module | None = None
+
+    def fit(self, dataset: GarmentDataset, template: str, config: Any = None,
+            out_dir: str | os.PathLike | None = None, progress: bool = True) -> None:
+        """Train on the train split of ``template`` and save to ``out_dir`` (default: :attr:`default_out`; a
+        no-op if already trained there with the same settings and data)."""
+        out_dir = Path(out_dir or self.default_out)
+        plan = self._fit_plan(dataset, template, config, out_dir)
+        if plan is None:
+            return
+        cfg, clips, digest = plan
+        torch.manual_seed(cfg.seed)
+        self._train(dataset, template, cfg, clips, digest, out_dir, progress)
+
+    def _train(self, dataset: GarmentDataset, template: str, cfg: Any, clips: list[PreparedClip], digest: str,
+               out_dir: Path, progress: bool) -> None:
+        """Fit on ``clips`` with settings ``cfg`` and save to ``out_dir`` (``digest`` marks the result)."""
+        raise NotImplementedError
+
+    def _fit_plan(self, dataset: GarmentDataset, template: str, config: Any, out_dir: Path
+                  ) -> tuple[Any, list[PreparedClip], str] | None:
+        """The settings, train clips and digest of fitting ``template``; None when ``out_dir`` already holds
+        this very training (then this object becomes the baseline loaded from there)."""
+        cfg = resolve_config(self.config_class, config)
+        clips = prepare_clips(dataset, template, "train")
+        digest = config_digest({"name": self.name, "config": config_to_dict(cfg), "template": template,
+                                "clips": [c.clip_id for c in clips],
+                                "plan": dataset.manifest.get("plan_digest"), "root": str(dataset.root.resolve())})
+        if is_trained(out_dir, self.name, digest):
+            self.__dict__.update(type(self).load(out_dir).__dict__)
+            return None
+        return cfg, clips, digest
 
     # subclasses: build self.net from (config, meta, buffers) without training
     def _build(self) -> None:

@@ -1,0 +1,114 @@
+"""The baselines by name: the interface every baseline has, the registry, and fitting / predicting by name."""
+
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from skinfree.baselines.store import read_baseline
+from skinfree.config import apply_overrides, config_from_dict
+from skinfree.data.dataset import GarmentDataset
+from skinfree.errors import SkinfreeError
+
+@runtime_checkable
+class Baseline(Protocol):
+    """A garment-animation method the paper compares against.
+
+    ``fit`` trains on the train-split clips of one template and checkpoints into ``out_dir``;
+    ``predict`` maps a body motion to world-frame garment vertices in metres.
+    """
+
+    name: str
+
+    def fit(self, dataset: GarmentDataset, template: str, config: Any, out_dir: Path, progress: bool = True) -> None:
+        ...
+
+    def predict(self, poses: np.ndarray, root_translation: np.ndarray, body_shape: np.ndarray) -> np.ndarray:
+        ...
+
+    def save(self, directory: Path) -> None:
+        ...
+
+    @classmethod
+    def load(cls, directory: Path) -> "Baseline":
+        ...
+
+
+# name -> "module:Class" (imported on demand: the image baselines pull in timm and the renderer)
+_REGISTRY: dict[str, str] = {
+    "lbs": "skinfree.baselines.lbs:LBSBaseline",
+    "mlp3d": "skinfree.baselines.regress3d:MLP3DBaseline",
+    "gcn3d": "skinfree.baselines.regress3d:GCN3DBaseline",
+    "it_lbs": "skinfree.baselines.image_lbs:ITLBSBaseline",
+    "lbs_it": "skinfree.baselines.image_lbs:LBSITBaseline",
+    "auto_uv": "skinfree.baselines.auto_uv:AutoUVBaseline",
+}
+
+
+def baseline_names() -> list[str]:
+    """Names accepted by :func:`get_baseline`."""
+    return list(_REGISTRY)
+
+
+def get_baseline(name: str) -> type:
+    """The baseline class called ``name`` (see :func:`baseline_names`)."""
+    if name not in _REGISTRY:
+        raise SkinfreeError(f"unknown baseline {name!r} (available: {', '.join(_REGISTRY)})")
+    mod, cls = _REGISTRY[name].split(":")
+    return getattr(importlib.import_module(mod), cls)
+
+
+def load_any(directory: str | os.PathLike):
+    """Load whichever baseline ``directory`` holds."""
+    info, _, _ = read_baseline(directory)
+    return get_baseline(info["name"]).load(Path(directory))
+
+
+
+# --------------------------------------------------------------------------------------------- entry points
+def fit_baseline(name: str, dataset_dir: str | os.PathLike, template: str, out_dir: str | os.PathLike,
+                     config: dict | str | os.PathLike | None = None, overrides: list[str] | tuple[str, ...] = (),
+                     progress: bool = True) -> Path:
+    """Train baseline ``name`` on the train split of ``template`` in ``dataset_dir``; returns ``out_dir``.
+
+    Args:
+        config: a dict, a YAML file path, or None for the baseline's defaults.
+        overrides: ``key=value`` strings applied on top (``skinfree.config`` syntax).
+    """
+    cls = get_baseline(name)
+    data: dict = {}
+    if isinstance(config, (str, os.PathLike)):
+        import yaml
+
+        try:
+            data = yaml.safe_load(Path(config).read_text()) or {}
+        except FileNotFoundError:
+            raise SkinfreeError(f"config file {config} does not exist") from None
+        except yaml.YAMLError as e:
+            raise SkinfreeError(f"config file {config} is not valid YAML ({e})") from None
+    elif isinstance(config, dict):
+        data = dict(config)
+    elif config is not None:
+        raise SkinfreeError(f"config must be a mapping or a YAML path, got {type(config).__name__}")
+    data = apply_overrides(data, list(overrides))
+    cfg = config_from_dict(cls.config_class, data)
+    ds = GarmentDataset(dataset_dir)
+    out = Path(out_dir)
+    cls().fit(ds, template, cfg, out, progress=progress)
+    return out
+
+
+def predict_baseline(out_dir: str | os.PathLike, poses: np.ndarray, root_translation: np.ndarray,
+                     body_shape: np.ndarray) -> np.ndarray:
+    """(T, N, 3) float32 world-frame garment vertices (metres) from the baseline trained in ``out_dir``.
+
+    Args:
+        poses: (T, J, 3) axis-angle pose parameters; root_translation: (T, 3) metres; body_shape: (S,).
+    """
+    return load_any(out_dir).predict(poses, root_translation, body_shape)
+
+
