@@ -1,1 +1,2 @@
-"""Evaluation: metrics (RMSE, Hausdorff, STED, penetration) and model evaluation."""
+"""Evaluation: metrics (RMSE, Hausdorff, STED, penetration), the methods compared and their cached predictions,
+and the evaluation of methods on a dataset's test clips (the report is :mod:`skinfree.viz.report`)."""

@@ -1,4 +1,4 @@
-"""Training the transfer networks: configs, data order, checkpoints, the loop, DDP."""
+"""Training the transfer networks: configs, data order, checkpoints, the loop, DDP, and the train-a-run recipe."""
 
 from skinfree.train.checkpoint import load_run
 from skinfree.train.config import DataConfig, OptimConfig, TrainConfig, make_train_config, paper_config

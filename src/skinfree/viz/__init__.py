@@ -1,1 +1,1 @@
-"""Pictures: shaded mesh previews, contact sheets, error colour maps."""
+"""Pictures and exports: shaded mesh previews, videos, glTF / OBJ / PLY, the evaluation report, the 3D viewer."""
