@@ -41,6 +41,7 @@ from skinfree.fusion.fuse import Fuser, FusionConfig
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_write_text
 from skinfree.model.network import predict_views
+from skinfree.render.cameras import FOV_DEG, MARGIN
 from skinfree.render.encoding import PositionEncoding, decode_normals, encode_normals
 from skinfree.render.image_dataset import ClipFrames, RenderCache
 from skinfree.train.checkpoint import has_checkpoint, load_run
@@ -161,7 +162,7 @@ class ImageBaseline(TorchBaseline):
         (out_dir / "baseline.json").unlink(missing_ok=True)
         self.config = cfg
         self.body, self.template = dataset_body(dataset), dataset.template(template)
-        self._open_cache(dataset, tcfg.model.image_size, 30.0, 0.05, None)
+        self._open_cache(dataset, tcfg.model.image_size, FOV_DEG, MARGIN, None)
         self._prepare(dataset, template)
         self._clips = {c.clip_id: c for c in clips}
         train_ds = FrameItems(self, [c.clip_id for c in clips])

@@ -17,6 +17,11 @@ import torch
 from skinfree.errors import SkinfreeError
 
 # Rows are the camera's x (right), y (down), z (forward) axes written in world coordinates.
+# The camera framing every stage renders with (a run records it in RUN/dataset.json): full field of view in
+# degrees, and the fraction of the image left free around the garment.
+FOV_DEG = 30.0
+MARGIN = 0.05
+
 _FRONT_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # on -y looking +y
 _BACK_AXES = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])  # on +y looking -y
 
@@ -121,8 +126,8 @@ class Camera:
 def front_back_cameras(
     vertices: np.ndarray | torch.Tensor,
     resolution: int = 256,
-    fov_deg: float = 30.0,
-    margin: float = 0.05,
+    fov_deg: float = FOV_DEG,
+    margin: float = MARGIN,
 ) -> list[Camera]:
     """The front and back cameras framing a mesh (the garment template, in the normalised body frame).
 

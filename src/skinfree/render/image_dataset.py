@@ -32,7 +32,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.geometry.frames import to_body_frame
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_path, atomic_write_json, read_json
-from skinfree.render.cameras import Camera, front_back_cameras
+from skinfree.render.cameras import FOV_DEG, MARGIN, Camera, front_back_cameras
 from skinfree.render.encoding import PositionEncoding, encode_normals
 from skinfree.render.raster import TemplateRaster, mesh_fingerprint, rasterize_template
 from skinfree.render.renderer import AttributeRenderer
@@ -141,8 +141,8 @@ class RenderCache:
         self,
         dataset,
         resolution: int = 256,
-        fov_deg: float = 30.0,
-        margin: float = 0.05,
+        fov_deg: float = FOV_DEG,
+        margin: float = MARGIN,
         encoding: PositionEncoding | None = None,
     ) -> None:
         self.dataset = dataset if isinstance(dataset, GarmentDataset) else GarmentDataset(dataset)
@@ -457,8 +457,8 @@ class FrameImageDataset(ClipFrames):
         resolution: int = 256,
         templates: list[str] | None = None,
         clip_ids: list[str] | None = None,
-        fov_deg: float = 30.0,
-        margin: float = 0.05,
+        fov_deg: float = FOV_DEG,
+        margin: float = MARGIN,
         encoding: PositionEncoding | None = None,
     ) -> None:
         self.cache = RenderCache(dataset, resolution, fov_deg, margin, encoding)
