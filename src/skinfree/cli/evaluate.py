@@ -12,14 +12,13 @@ from skinfree.viz.viewer import DEFAULT_HOST, DEFAULT_PORT
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
+    from skinfree.cli.stages import fusion_settings
     from skinfree.eval.evaluate import summarize
     from skinfree.eval.methods import merge_methods, parse_method
+    from skinfree.fusion.fuse import FusionConfig
     from skinfree.pipeline.evaluate import evaluate_and_report
 
     set_threads(a.threads)
-    from skinfree.cli.stages import fusion_settings
-    from skinfree.fusion.fuse import FusionConfig
-
     fusion = fusion_settings(a.set)
     FusionConfig.from_spec(a.fusion, fusion)  # refuse a bad setting before any prediction
     methods = [replace(m, fusion=a.fusion, fusion_overrides=fusion) if m.kind == "ours" else m
