@@ -118,3 +118,16 @@ def test_the_check_sees_in_function_and_sideways_imports(tmp_path):
 @pytest.mark.parametrize("unit", [n for layer in LAYERS for n in layer])
 def test_every_layer_names_a_real_package_or_module(unit):
     assert _is_module(SRC, unit)
+
+
+def test_command_line_parsing_lives_in_cli_only():
+    """argparse parsers and sub-commands are built in skinfree/cli/ only (model/weights names
+    argparse.Namespace just to unpickle DINO checkpoints safely)."""
+    bad = []
+    for path in sorted((SRC / "skinfree").rglob("*.py")):
+        if path.parent.name == "cli":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Attribute) and node.attr in ("ArgumentParser", "add_parser", "add_argument"):
+                bad.append(f"{path.relative_to(SRC)}:{node.lineno}: {node.attr}")
+    assert not bad, "command-line parsing outside skinfree/cli:\n" + "\n".join(bad)

@@ -40,9 +40,3 @@ def set_threads(threads: int | None = None, jobs: int = 1) -> int:
     n = int(threads) if threads else default_threads(jobs)
     torch.set_num_threads(n)
     return n
-
-
-def add_threads_argument(parser) -> None:
-    """The ``--threads`` option every long-running command takes."""
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch threads (default: the cores not already busy, from the load average)")

@@ -7,12 +7,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from skinfree.pipeline.benchmark import METHODS
-from skinfree.threads import add_threads_argument, set_threads
+from skinfree.cli.common import add_threads_argument, fusion_settings
+from skinfree.threads import set_threads
 from skinfree.viz.viewer import DEFAULT_HOST, DEFAULT_PORT
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
-    from skinfree.cli.stages import fusion_settings
     from skinfree.eval.evaluate import summarize
     from skinfree.eval.methods import merge_methods, parse_method
     from skinfree.fusion.fuse import FusionConfig

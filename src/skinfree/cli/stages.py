@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
-from skinfree.threads import add_threads_argument, set_threads
+from skinfree.cli.common import add_threads_argument, fusion_settings
+from skinfree.threads import set_threads
 
 
 def _cmd_render(a: argparse.Namespace) -> int:
@@ -26,14 +27,6 @@ def _cmd_train(a: argparse.Namespace) -> int:
     run = train_run(a.out, a.data, config, a.set or [], resume=a.resume, modality=a.modality)
     print(f"run: {run}")
     return 0
-
-
-def fusion_settings(settings: list[str] | None) -> list[str]:
-    """``--set`` values of a command whose settings are all fusion settings: each must read fusion.KEY=VALUE."""
-    bad = [s for s in settings or [] if not s.startswith("fusion.")]
-    if bad:
-        raise SkinfreeError(f"--set {bad[0]!r}: only fusion settings can be set here (fusion.KEY=VALUE)")
-    return list(settings or [])
 
 
 def _cmd_predict(a: argparse.Namespace) -> int:

@@ -1,0 +1,21 @@
+"""Options several commands share."""
+
+from __future__ import annotations
+
+import argparse
+
+from skinfree.errors import SkinfreeError
+
+
+def add_threads_argument(parser: argparse.ArgumentParser) -> None:
+    """The ``--threads`` option every long-running command takes."""
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads (default: the cores not already busy, from the load average)")
+
+
+def fusion_settings(settings: list[str] | None) -> list[str]:
+    """``--set`` values of a command whose settings are all fusion settings: each must read fusion.KEY=VALUE."""
+    bad = [s for s in settings or [] if not s.startswith("fusion.")]
+    if bad:
+        raise SkinfreeError(f"--set {bad[0]!r}: only fusion settings can be set here (fusion.KEY=VALUE)")
+    return list(settings or [])
