@@ -28,6 +28,8 @@ from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_write_json, read_json
 
 log = logging.getLogger("skinfree.benchmark")
+# The stages are imported inside the functions that run them: the skinfree parser imports this module (for
+# METHODS) on every command, and the spawned workers import only what their unit needs.
 
 
 @dataclass(frozen=True)

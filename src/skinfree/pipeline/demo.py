@@ -12,8 +12,19 @@ import os
 import time
 from pathlib import Path
 
+from skinfree.baselines.registry import fit_baseline
+from skinfree.body import get_body
+from skinfree.data.dataset import GarmentDataset
+from skinfree.data.generate import generate
 from skinfree.errors import SkinfreeError
-from skinfree.io import atomic_write_json
+from skinfree.eval.evaluate import summarize
+from skinfree.eval.methods import Method, prediction_path
+from skinfree.io import atomic_write_json, load_npz
+from skinfree.pipeline.evaluate import evaluate_and_report
+from skinfree.train.run import train_run
+from skinfree.viz.export import export_glb
+from skinfree.viz.sequence import GarmentSequence
+from skinfree.viz.video import render_comparison_video
 
 STAGES = ("simulate", "train f_p", "train f_n", "fit LBS", "evaluate", "export")
 # rough seconds per stage on an idle 2-core machine, to weight the one progress bar
@@ -50,8 +61,6 @@ def run_demo(
         bar.update(WEIGHTS[name])
 
     # 1. ground truth
-    from skinfree.data.generate import generate
-
     stage("simulate")
     s = generate(preset, data, jobs=jobs, progress=False)
     if s["failed"]:
@@ -59,8 +68,6 @@ def run_demo(
     done("simulate")
 
     # 2. networks
-    from skinfree.train.run import train_run
-
     over = [f"iterations={iterations}", f"max_minutes={train_minutes}"]
     for mod, name in (("pos", "train f_p"), ("nrm", "train f_n")):
         stage(name)
@@ -70,36 +77,22 @@ def run_demo(
         done(name)
 
     # 3. baseline
-    from skinfree.baselines.registry import fit_baseline
-
     stage("fit LBS")
     template = _only_template(data)
     fit_baseline("lbs", data, template, lbs, progress=False)
     done("fit LBS")
 
     # 4. evaluation (predicts every held-out clip, cached)
-    from skinfree.eval.evaluate import summarize
-    from skinfree.eval.methods import Method
-    from skinfree.pipeline.evaluate import evaluate_and_report
-
     stage("evaluate")
     methods = [Method("skinfree (ours)", "ours", run, "ours"), Method("LBS + displacement", "baseline", lbs, "lbs")]
     res, _ = evaluate_and_report(methods, data, report, progress=False)
     done("evaluate")
 
     # 5. exports of the first held-out clip
-    from skinfree.body import get_body
-    from skinfree.data.dataset import GarmentDataset
-    from skinfree.io import load_npz
-    from skinfree.viz.export import export_glb
-    from skinfree.viz.sequence import GarmentSequence
-    from skinfree.viz.video import render_comparison_video
-
     stage("export")
     ds = GarmentDataset(data)
     cid = ds.clip_ids("test")[0]
     clip = ds.load_clip(cid)
-    from skinfree.eval.methods import prediction_path
 
     pred = load_npz(prediction_path(report, methods[0].label, cid))["vertices"]
     body = get_body()
@@ -135,8 +128,6 @@ def run_demo(
 
 
 def _only_template(data: Path) -> str:
-    from skinfree.data.dataset import GarmentDataset
-
     names = GarmentDataset(data).template_names
     if len(names) != 1:
         raise SkinfreeError(f"the demo expects one garment, {data} has {names}")
