@@ -160,6 +160,29 @@ def test_lambda_rn_defaults_by_garment_type():
 
 
 # -- bad input and failures ----------------------------------------------------------------------------
+def test_fusion_settings_from_a_preset_a_yaml_file_and_overrides(tmp_path):
+    for name in PRESETS:
+        assert FusionConfig.from_spec(name) == FusionConfig.preset(name)
+    assert FusionConfig.from_spec(None) == FusionConfig.preset("full")
+    c = FusionConfig.from_spec("fast", ["fusion.lambda_e=50", "lambda_rn=0.02"])
+    assert (c.mode, c.lambda_e, c.lambda_rn) == ("fast", 50.0, 0.02)
+    f = tmp_path / "fusion.yaml"
+    f.write_text("fusion:\n  lambda_c: 10\n  mode: fast\n")
+    c = FusionConfig.from_spec(f, ["fusion.lr=0.002"])
+    assert (c.lambda_c, c.mode, c.lr) == (10.0, "fast", 0.002)
+    f.write_text("lambda_c: 20\n")
+    assert FusionConfig.from_spec(f).lambda_c == 20.0
+    for spec, over, why in (("nope", [], "neither a preset"), ("full", ["fusion.nope=1"], "nope"),
+                            ("full", ["fusion.lambda_e=-1"], "lambda_e")):
+        with pytest.raises(SkinfreeError, match=why):
+            FusionConfig.from_spec(spec, over)
+    from skinfree.cli.common import fusion_settings  # predict / evaluate: --set takes fusion settings only
+
+    assert fusion_settings(["fusion.lambda_e=5"]) == ["fusion.lambda_e=5"] and fusion_settings(None) == []
+    with pytest.raises(SkinfreeError, match="only fusion settings"):
+        fusion_settings(["iterations=5"])
+
+
 def test_bad_input_is_a_clear_error(setup):
     s = setup
     fu = Fuser(s["v"], s["f"], s["raster"], "custom", _cfg())
