@@ -247,12 +247,47 @@ def test_ridge_base_fits_a_linear_map_and_is_zero_off_the_garment():
         rb(["skirt"], body[:1])
 
 
-def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path):
+def test_anchored_ridge_base_follows_the_body_pixel_and_falls_back_to_the_template_off_the_body(tmp_path):
+    from skinfree.model.linear_base import RidgeBase
+
+    g = torch.Generator().manual_seed(0)
+    t, shape = 40, (2, 3, 8, 8)
+    body = torch.zeros(t, *shape)
+    body[..., 2:6, 2:6] = 0.3 + 0.4 * torch.rand(t, 2, 3, 4, 4, generator=g)  # no low-rank structure at all
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    template = torch.full(shape, 0.4) * mask
+    target = (body + 0.05) * mask  # the cloth rides 0.05 off the body where the body covers the pixel
+    target[..., 1:7, 1:7] = torch.where(body[..., 1:7, 1:7] > 0, target[..., 1:7, 1:7], template[..., 1:7, 1:7] + 0.1)
+    plain, anchored = RidgeBase(components=8, lam=1.0), RidgeBase(components=8, lam=1.0, anchor=True)
+    plain.fit("shirt", body[:30], target[:30], mask)
+    anchored.fit("shirt", body[:30], target[:30], mask, template)
+    on = mask.expand_as(body[0]) > 0
+    ring = on.clone()
+    ring[..., 2:6, 2:6] = False  # garment pixels with no body under them: template + its mean offset
+    err_a = (anchored(["shirt"] * 10, body[30:]) - target[30:]).abs()
+    err_p = (plain(["shirt"] * 10, body[30:]) - target[30:]).abs()
+    assert err_a[:, on].max() < 1e-4 < err_p[:, on].mean()  # a per-pixel offset, out of reach of 8 components
+    assert err_a[:, ring].max() < 1e-4
+    assert (anchored(["shirt"], body[:1]) * (1 - mask)).abs().max() == 0
+    with pytest.raises(SkinfreeError, match="needs the template image"):
+        RidgeBase(4, 1.0, anchor=True).fit("shirt", body[:30], target[:30], mask)
+    state = anchored.state_dict()  # saved and loaded like the plain base
+    again = RidgeBase(components=8, lam=1.0, anchor=True)
+    again.prepare(state, "")
+    again.load_state_dict(state)
+    torch.testing.assert_close(again(["shirt"] * 10, body[30:]), anchored(["shirt"] * 10, body[30:]))
+    with pytest.raises(SkinfreeError, match="base_anchor needs model.base=ridge"):
+        tiny("model.base=template", "model.base_anchor=true")
+
+
+@pytest.mark.parametrize("anchor", [False, True])
+def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path, anchor):
     from skinfree.model import TransferNet
     from skinfree.train.trainer import fit_ridge_base
 
     cfg = tiny("model.base=ridge", "model.base_components=8", "iterations=30", "val_every=15", "ckpt_every=30",
-               "optim.lr=3e-3")
+               "optim.lr=3e-3", f"model.base_anchor={str(anchor).lower()}")
     garments = ("shirt", "skirt")
     tr = SyntheticFrames(48, 16, templates=garments)
     va = SyntheticFrames(16, 16, templates=garments, seed=1)
@@ -267,6 +302,7 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path)
     run = train(cfg, tr, va, tmp_path / "run", modality="pos", quiet=True)
     models, saved = load_run(run)
     assert saved.model.base == "ridge" and models["pos"].ridge.garments == list(garments)
+    assert saved.model.base_anchor == anchor and models["pos"].ridge.anchor == anchor
     hist = load_checkpoint(run / "pos", with_optim=False)[2]["history"]
     assert hist[-1]["mae"] < hist[-1]["baseline_mae"]
     out = Predictor(models, saved).predict_batch(batch)["pos"]

@@ -11,6 +11,9 @@ so the ablated model trains and is evaluated exactly like ours:
 - ``template_base`` (w/o ridge base): the decoder's residual is added to the template image, as in the paper,
   instead of the CPU config's ridge map of the posed-body image (:mod:`skinfree.model.linear_base`); under a
   config that already uses the template (``paper``) it equals ours.
+- ``anchor_base`` (ours + pixel anchor; beyond the paper, a variant rather than an ablation): the ridge base
+  fits the residual over a pixel-aligned anchor, the posed-body pixel plus its mean offset
+  (``model.base_anchor``, :mod:`skinfree.model.linear_base`).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_body_attn": ["model.refine.body_attention=false"],
     "resnet_encoder": ["model.encoder.arch=resnet50"],
     "template_base": ["model.base=template"],
+    "anchor_base": ["model.base_anchor=true"],
 }
 
 

@@ -57,7 +57,7 @@ def _methods() -> dict[str, BenchMethod]:
         BenchMethod("auto_uv", "Auto-UV", "baseline", "auto_uv"),
     ]
     labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder",
-              "template_base": "w/o ridge base"}
+              "template_base": "w/o ridge base", "anchor_base": "ours + pixel anchor (beyond the paper)"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 

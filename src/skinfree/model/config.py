@@ -91,6 +91,9 @@ class ModelConfig:
             frames before training (beyond the paper; :mod:`skinfree.model.linear_base`).
         base_components: principal components of the body images the ridge base uses.
         base_lambda: ridge damping relative to the mean component variance.
+        base_anchor: the ridge fits the residual over a pixel-aligned anchor (the posed-body pixel plus its
+            mean offset where the template body covers the pixel, the template plus its mean offset
+            elsewhere) instead of the image itself (beyond the paper; needs ``base: ridge``).
     """
 
     image_size: int = 256
@@ -101,6 +104,7 @@ class ModelConfig:
     base: Literal["template", "ridge"] = "template"
     base_components: int = 32
     base_lambda: float = 1.0
+    base_anchor: bool = False
 
     def validate(self) -> None:
         """Raise :class:`SkinfreeError` for combinations no network can be built from."""
@@ -116,6 +120,8 @@ class ModelConfig:
                     f"model.image_size {self.image_size} is not a multiple of the encoder stride {stride}")
         if self.base not in ("template", "ridge"):
             raise SkinfreeError(f"model.base must be template or ridge, got {self.base!r}")
+        if self.base_anchor and self.base != "ridge":
+            raise SkinfreeError("model.base_anchor needs model.base=ridge")
         if self.base_components < 1 or not self.base_lambda >= 0:
             raise SkinfreeError("model.base_components must be >= 1 and model.base_lambda >= 0")
         if self.refine.num_blocks < 0:

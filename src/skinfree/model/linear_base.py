@@ -12,6 +12,12 @@ The ridge is fitted once per garment, before training, on the training frames:
 ``X`` (frames x covered body pixels), then ``W = (Z^T Z + lambda s I)^-1 Z^T (Y - mean_y)`` with ``Y`` the
 target images at the covered garment pixels and ``s`` the mean component variance. Everything lives in
 the images' own encoding ([0, 1] RGB), so it serves positions and normals alike.
+
+With ``anchor`` (``model.base_anchor``) the ridge maps the body image to the residual over a pixel-aligned
+anchor instead of to the image itself: where the template body covers a pixel, the posed-body pixel plus
+its mean training offset to the garment; elsewhere the template plus its mean offset. The anchor moves with
+the body locally, so poses far from the training set do not swing the whole map (benchmark pants, held-out
+mocap: image error 39.2 -> 30.3 mm).
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from torch import nn
 
 from skinfree.errors import SkinfreeError
 
-_FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y")
+_FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const")
 
 
 class RidgeBase(nn.Module):
@@ -31,13 +37,16 @@ class RidgeBase(nn.Module):
 
     Buffers ``<garment>__<field>`` (fields: ``x_index`` (Dx,) / ``y_index`` (Dy,) flat indices of the
     covered body / garment pixels into V*3*H*W, ``mean_x`` (Dx,), ``basis`` (Dx, k), ``weight`` (k, Dy),
-    ``mean_y`` (Dy,)) are saved with the network's weights.
+    ``mean_y`` (Dy,); with ``anchor`` also ``anchor_mask`` (Dy,), 1 where the body covers the pixel, and
+    ``anchor_const`` (Dy,), the anchor being ``anchor_mask * body + anchor_const``) are saved with the
+    network's weights.
     """
 
-    def __init__(self, components: int, lam: float) -> None:
+    def __init__(self, components: int, lam: float, anchor: bool = False) -> None:
         super().__init__()
         self.components = int(components)
         self.lam = float(lam)
+        self.anchor = bool(anchor)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -61,7 +70,8 @@ class RidgeBase(nn.Module):
                     self.register_buffer(name, torch.empty(v.shape, dtype=v.dtype))
 
     @torch.no_grad()
-    def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> dict[str, float]:
+    def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+            template: torch.Tensor | None = None) -> dict[str, float]:
         """Fit one garment.
 
         Args:
@@ -69,6 +79,7 @@ class RidgeBase(nn.Module):
             target: (T, V, 3, H, W) their garment images, encoded.
             mask: (V, 1, H, W) the garment template's silhouette (the body's is where any body image is
                 not zero: body images are rendered through one fixed raster).
+            template: (V, 3, H, W) the rest garment's image; needed with ``anchor``.
 
         Returns:
             ``frames``, ``components`` and ``train_mae`` (mean |ridge - target| over the garment pixels, image units).
@@ -80,6 +91,16 @@ class RidgeBase(nn.Module):
         yi = torch.nonzero((mask > 0.5).expand_as(target[0]).reshape(-1)).squeeze(1)
         x = body.reshape(t, -1)[:, xi].double()
         y = target.reshape(t, -1)[:, yi].double()
+        anchor = None
+        if self.anchor:
+            if template is None:
+                raise SkinfreeError(f"the anchored ridge base of {garment!r} needs the template image")
+            b = body.reshape(t, -1)[:, yi].double()
+            covered = (body.abs().amax((0, 2), keepdim=True)[0] > 0).expand_as(target[0]).reshape(-1)[yi].double()
+            tpl = template.reshape(-1)[yi].double()
+            const = covered * (y - b).mean(0) + (1 - covered) * (tpl + (y - tpl).mean(0))
+            anchor = (covered, const)
+            y = y - (covered * b + const)
         mx, my = x.mean(0), y.mean(0)
         k = max(1, min(self.components, t - 1, x.shape[1]))
         _, _, vt = torch.linalg.svd(x - mx, full_matrices=False)
@@ -87,11 +108,15 @@ class RidgeBase(nn.Module):
         z = (x - mx) @ basis
         reg = self.lam * float((z * z).sum(0).mean()) + 1e-12
         w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
-        for name, v in zip(_FIELDS, (xi, yi, mx.float(), basis.float(), w.float(), my.float())):
+        values = [xi, yi, mx.float(), basis.float(), w.float(), my.float()]
+        if anchor is not None:
+            values += [anchor[0].float(), anchor[1].float()]
+        for name in _FIELDS:
             key = self._key(garment, name)
             if hasattr(self, key):
                 delattr(self, key)
-            self.register_buffer(key, v.to(self.device_of()))
+        for name, v in zip(_FIELDS, values):
+            self.register_buffer(self._key(garment, name), v.to(self.device_of()))
         train_mae = float((z @ w + my - y).abs().mean())
         return {"frames": t, "components": k, "train_mae": train_mae}
 
@@ -113,9 +138,11 @@ class RidgeBase(nn.Module):
                 raise SkinfreeError(f"the network's ridge base was not fitted for garment {g!r} "
                                     f"(fitted: {', '.join(self.garments) or 'none'})")
             idx = torch.tensor([i for i, n in enumerate(names) if n == g], device=body.device)
-            p = {f: getattr(self, self._key(g, f)) for f in _FIELDS}
+            p = {f: getattr(self, self._key(g, f)) for f in _FIELDS if hasattr(self, self._key(g, f))}
             x = flat_in[idx][:, p["x_index"]].to(p["basis"].dtype)
             y = ((x - p["mean_x"]) @ p["basis"]) @ p["weight"] + p["mean_y"]
+            if "anchor_mask" in p:
+                y = y + p["anchor_mask"] * flat_in[idx][:, p["y_index"]].to(y.dtype) + p["anchor_const"]
             rows = flat_out[idx]
             rows[:, p["y_index"]] = y.to(out.dtype)
             flat_out[idx] = rows

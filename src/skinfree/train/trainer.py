@@ -221,7 +221,8 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
     for g, idx in groups.items():
         body = torch.stack([items[i][f"body_{modality}"] for i in idx]).float()
         tgt = torch.stack([items[i][f"target_{modality}"] for i in idx]).float()
-        out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float())  # type: ignore[union-attr]
+        out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
+                               items[idx[0]][f"template_{modality}"].float())
         if not quiet:
             log.info("%s: ridge base for %s from %d frames, %d components, train masked L1 %.5f", modality, g,
                      out[g]["frames"], out[g]["components"], out[g]["train_mae"])
