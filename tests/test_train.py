@@ -303,6 +303,8 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path,
     models, saved = load_run(run)
     assert saved.model.base == "ridge" and models["pos"].ridge.garments == list(garments)
     assert saved.model.base_anchor == anchor and models["pos"].ridge.anchor == anchor
+    fit_ridge_base(net, tr, "nrm", quiet=True)  # normals keep the plain ridge
+    assert not net.ridge.anchor and not any("anchor" in k for k, _ in net.ridge.named_buffers())
     hist = load_checkpoint(run / "pos", with_optim=False)[2]["history"]
     assert hist[-1]["mae"] < hist[-1]["baseline_mae"]
     out = Predictor(models, saved).predict_batch(batch)["pos"]

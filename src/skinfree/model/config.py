@@ -93,7 +93,8 @@ class ModelConfig:
         base_lambda: ridge damping relative to the mean component variance.
         base_anchor: the ridge fits the residual over a pixel-aligned anchor (the posed-body pixel plus its
             mean offset where the template body covers the pixel, the template plus its mean offset
-            elsewhere) instead of the image itself (beyond the paper; needs ``base: ridge``).
+            elsewhere) instead of the image itself (beyond the paper; needs ``base: ridge``). Position
+            network only: the normal network keeps the plain ridge.
     """
 
     image_size: int = 256

@@ -218,6 +218,8 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
     for i, it in enumerate(items):
         groups.setdefault(str(it["template"]), []).append(i)
     out = {}
+    if modality != "pos":
+        net.ridge.anchor = False  # type: ignore[union-attr]  # model.base_anchor anchors positions only
     for g, idx in groups.items():
         body = torch.stack([items[i][f"body_{modality}"] for i in idx]).float()
         tgt = torch.stack([items[i][f"target_{modality}"] for i in idx]).float()
