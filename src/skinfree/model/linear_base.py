@@ -139,10 +139,11 @@ class RidgeBase(nn.Module):
                                     f"(fitted: {', '.join(self.garments) or 'none'})")
             idx = torch.tensor([i for i, n in enumerate(names) if n == g], device=body.device)
             p = {f: getattr(self, self._key(g, f)) for f in _FIELDS if hasattr(self, self._key(g, f))}
-            x = flat_in[idx][:, p["x_index"]].to(p["basis"].dtype)
+            rows_in = flat_in[idx]
+            x = rows_in[:, p["x_index"]].to(p["basis"].dtype)
             y = ((x - p["mean_x"]) @ p["basis"]) @ p["weight"] + p["mean_y"]
             if "anchor_mask" in p:
-                y = y + p["anchor_mask"] * flat_in[idx][:, p["y_index"]].to(y.dtype) + p["anchor_const"]
+                y = y + p["anchor_mask"] * rows_in[:, p["y_index"]].to(y.dtype) + p["anchor_const"]
             rows = flat_out[idx]
             rows[:, p["y_index"]] = y.to(out.dtype)
             flat_out[idx] = rows
