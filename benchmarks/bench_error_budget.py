@@ -49,7 +49,8 @@ def main() -> int:
     ap.add_argument("--run", required=True)
     ap.add_argument("--data", help="dataset (default: the run's)")
     ap.add_argument("--garment", help="default: the run's first garment")
-    ap.add_argument("--fusion", default="full", help="fusion preset whose stages are measured")
+    ap.add_argument("--fusion", default="full", help="fusion preset whose stages are measured (default full: "
+                    "the paper's stages one by one)")
     ap.add_argument("--every", type=int, default=2, help="use every k-th frame of each clip")
     ap.add_argument("--components", type=int, default=64, help="PCA components of the ridge reference")
     ap.add_argument("--threads", type=int)

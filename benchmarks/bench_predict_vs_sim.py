@@ -2,11 +2,14 @@
 
     .venv/bin/python benchmarks/bench_predict_vs_sim.py --data runs/demo/data --garment tshirt [--frames 30]
         [--run runs/demo/run] [--fusion fast] [--motion 131_01_walk@4.5-6.5] [--threads N] [--batch 16]
+        [--sweep 1 4]
 
 Simulates the clip with newton (the dataset's simulation settings, after a kernel warm-up) and predicts
 it (body, render, networks, fusion, timed apart). With ``--run`` the run's trained networks are used;
 without, networks of ``--config`` with random weights (the same cost: timing does not depend on the
-weights) and the dataset's templates. The last line is ``ratio: X.X`` (simulate / predict seconds per frame).
+weights) and the dataset's templates. ``--sweep`` also times prediction at other batch sizes (frames per
+network and fusion call), in the same run, against ``--batch``. The last line is ``ratio: X.X`` (simulate /
+predict seconds per frame, at ``--batch``).
 """
 
 from __future__ import annotations
@@ -91,6 +94,8 @@ def main() -> int:
     ap.add_argument("--image-size", type=int, help="image size without --run (default: the config's)")
     ap.add_argument("--fusion", default="fast", help="fusion preset (fast, full, ...)")
     ap.add_argument("--batch", type=int, default=16, help="frames per network/fusion batch")
+    ap.add_argument("--sweep", type=int, nargs="*", default=[], metavar="B",
+                    help="also time prediction at these batch sizes (batching measured against --batch)")
     ap.add_argument("--threads", type=int, help="torch threads (default: the cores not already busy)")
     a = ap.parse_args()
 
@@ -138,7 +143,8 @@ def main() -> int:
 
     # prediction, by part (a warm-up batch first: template tokens, rasters, SDF build, solver factorisation)
     fuser = gp._fuser(a.garment)
-    parts = {"body": 0.0, "render": 0.0, "networks": 0.0, "fusion": 0.0}
+    names = ("body", "render", "networks", "fusion")
+    parts = dict.fromkeys(names, 0.0)
     tmpl_img = gp.cache.template_images(a.garment)
     enc = gp.cache.encoding()
     from skinfree.render.encoding import decode_normals
@@ -159,10 +165,26 @@ def main() -> int:
             for k, dt in zip(parts, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
                 parts[k] += dt
 
-    run_batch(slice(0, min(a.batch, a.frames)), timed=False)
-    for s in range(0, a.frames, a.batch):
-        run_batch(slice(s, min(a.frames, s + a.batch)), timed=True)
-    per = {k: v / a.frames for k, v in parts.items()}
+    def per_frame(batch: int) -> dict[str, float]:
+        parts.update(dict.fromkeys(names, 0.0))
+        run_batch(slice(0, min(batch, a.frames)), timed=False)
+        for s in range(0, a.frames, batch):
+            run_batch(slice(s, min(a.frames, s + batch)), timed=True)
+        return {k: v / a.frames for k, v in parts.items()}
+
+    if any(b < 1 for b in [a.batch, *a.sweep]):
+        print("error: batch sizes must be >= 1", file=sys.stderr)
+        return 2
+    per = per_frame(a.batch)
+    for b in a.sweep:  # same clip, same process; --batch again after, so drift shows
+        pb = per_frame(b)
+        print(f"batch {b:3d}: " + ", ".join(f"{k} {1000 * v:.1f}" for k, v in pb.items()) + " ms/frame; "
+              f"networks {pb['networks'] / per['networks']:.2f}x, fusion {pb['fusion'] / per['fusion']:.2f}x, "
+              f"predict {sum(pb.values()) / sum(per.values()):.2f}x the time at batch {a.batch}")
+    if a.sweep:
+        again = per_frame(a.batch)
+        print(f"batch {a.batch:3d}: " + ", ".join(f"{k} {1000 * v:.1f}" for k, v in again.items()) + " ms/frame "
+              f"(again; first {1000 * sum(per.values()):.1f} ms/frame in all)")
     floor = _network_floor(gp, a.garment, tmpl_img, body, poses, trans, shape, min(a.batch, a.frames))
     pred = sum(per.values())
     print(f"simulate: {sim:.3f} s/frame")

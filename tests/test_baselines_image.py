@@ -142,6 +142,14 @@ def test_image_variant_trains_predicts_and_round_trips(name, tiny_dataset, tmp_p
     stamp = (tmp_path / name / "baseline.json").stat().st_mtime_ns
     get_baseline(name)().fit(tiny_dataset, "tshirt", cfg, tmp_path / name, progress=False)  # trained: no-op
     assert (tmp_path / name / "baseline.json").stat().st_mtime_ns == stamp
+    # another fusion preset keeps the networks and changes only how it predicts
+    weights = (tmp_path / name / "run" / "pos" / "model.safetensors").stat().st_mtime_ns
+    other = "full" if m.config.fusion_preset != "full" else "init"
+    get_baseline(name)().fit(tiny_dataset, "tshirt", {**cfg, "fusion_preset": other}, tmp_path / name,
+                             progress=False)
+    assert (tmp_path / name / "run" / "pos" / "model.safetensors").stat().st_mtime_ns == weights
+    again = load_any(tmp_path / name)
+    assert again.config.fusion_preset == other and again.fuser.config.mode == "paper"
 
 
 def test_network_ablation_configs_build():

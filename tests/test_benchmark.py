@@ -26,7 +26,7 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
     s = run_benchmark(out, _cfg(tiny_dataset_dir), jobs=1, threads=1, progress=False)
     md = (out / "report" / "report.md").read_text()
     labels = ["skinfree (ours)", "LBS + displacement", "3D MLP"]
-    for lab in labels + ["Table 1/2", "Table 4 (right)", "skinfree (ours) [init]", "skinfree (ours) [fast]"]:
+    for lab in labels + ["Table 1/2", "Table 4 (right)", "skinfree (ours) [init]", "skinfree (ours) [full]"]:
         assert lab in md, lab
     m = s["metrics"]["tshirt"]
     for lab in labels:
@@ -36,7 +36,7 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
     assert json.loads((run / "pos" / "state.json").read_text())["step"] == 3
     assert (out / "models" / "tshirt" / "lbs" / "baseline.json").exists()
     res = json.loads((out / "results.json").read_text())  # the docs/results/benchmark.json format
-    assert {"ours", "lbs", "mlp3d", "ours[init]", "ours[fast]"} <= set(res["methods"])
+    assert {"ours", "lbs", "mlp3d", "ours[init]", "ours[full]"} <= set(res["methods"])
     assert res["methods"]["lbs"]["tshirt"]["rmse_mm"] == m["LBS + displacement"]["rmse_mm"]
     assert res["methods"]["ours"]["tshirt"]["train_minutes"] > 0
     assert set(res["methods"]["ours"]["tshirt"]) == {"rmse_mm", "hausdorff_mm", "sted", "inside_pct", "train_minutes"}
@@ -100,15 +100,16 @@ def test_training_data_restricted_to_garments(tiny_dataset_dir):
 def test_prediction_fingerprint_follows_model_and_fusion_settings(tmp_path, monkeypatch):
     """Cached predictions are redone when the model or the fusion settings behind them change."""
     from skinfree.pipeline.benchmark import fingerprint
-    from skinfree.fusion.fuse import PRESETS
+    from skinfree.fusion.fuse import DEFAULT_PRESET, PRESETS
 
     folder = tmp_path / "lbs"
     folder.mkdir()
     assert fingerprint(folder) is None  # unfinished
     (folder / "baseline.json").write_text('{"digest": "a"}')
     full = fingerprint(folder)
-    assert full == fingerprint(folder, "full") and full != fingerprint(folder, "init")
-    monkeypatch.setitem(PRESETS, "full", {**PRESETS["full"], "lsq_mu": 0.5})
+    assert full == fingerprint(folder, DEFAULT_PRESET) and full != fingerprint(folder, "init")
+    assert fingerprint(folder, "full") != fingerprint(folder, "fast")
+    monkeypatch.setitem(PRESETS, DEFAULT_PRESET, {**PRESETS[DEFAULT_PRESET], "lsq_mu": 0.5})
     assert fingerprint(folder) != full  # a changed fusion default
     monkeypatch.undo()
     assert fingerprint(folder) == full

@@ -12,7 +12,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.eval.metrics import rmse
 from skinfree.fusion import FusionConfig, Fuser, fuse
 from skinfree.fusion import losses as L
-from skinfree.fusion.fuse import PRESETS
+from skinfree.fusion.fuse import DEFAULT_PRESET, PRESETS
 from skinfree.fusion.synthetic import add_wrinkles, oracle_images
 from skinfree.garments.fitting import ring_grid_faces
 from skinfree.geometry.mesh import vertex_normals
@@ -163,7 +163,7 @@ def test_lambda_rn_defaults_by_garment_type():
 def test_fusion_settings_from_a_preset_a_yaml_file_and_overrides(tmp_path):
     for name in PRESETS:
         assert FusionConfig.from_spec(name) == FusionConfig.preset(name)
-    assert FusionConfig.from_spec(None) == FusionConfig.preset("full")
+    assert FusionConfig.from_spec(None) == FusionConfig.preset(DEFAULT_PRESET) == FusionConfig.preset("fast")
     c = FusionConfig.from_spec("fast", ["fusion.lambda_e=50", "lambda_rn=0.02"])
     assert (c.mode, c.lambda_e, c.lambda_rn) == ("fast", 50.0, 0.02)
     f = tmp_path / "fusion.yaml"
@@ -171,7 +171,7 @@ def test_fusion_settings_from_a_preset_a_yaml_file_and_overrides(tmp_path):
     c = FusionConfig.from_spec(f, ["fusion.lr=0.002"])
     assert (c.lambda_c, c.mode, c.lr) == (10.0, "fast", 0.002)
     f.write_text("lambda_c: 20\n")
-    assert FusionConfig.from_spec(f).lambda_c == 20.0
+    assert (FusionConfig.from_spec(f).lambda_c, FusionConfig.from_spec(f).mode) == (20.0, DEFAULT_PRESET)
     for spec, over, why in (("nope", [], "neither a preset"), ("full", ["fusion.nope=1"], "nope"),
                             ("full", ["fusion.lambda_e=-1"], "lambda_e")):
         with pytest.raises(SkinfreeError, match=why):

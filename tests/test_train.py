@@ -259,7 +259,7 @@ def test_anchored_ridge_base_follows_the_body_pixel_and_falls_back_to_the_templa
     template = torch.full(shape, 0.4) * mask
     target = (body + 0.05) * mask  # the cloth rides 0.05 off the body where the body covers the pixel
     target[..., 1:7, 1:7] = torch.where(body[..., 1:7, 1:7] > 0, target[..., 1:7, 1:7], template[..., 1:7, 1:7] + 0.1)
-    plain, anchored = RidgeBase(components=8, lam=1.0), RidgeBase(components=8, lam=1.0, anchor=True)
+    plain, anchored = RidgeBase(components=8, lam=1.0), RidgeBase(components=8, lam=1.0, anchor=True, fill=False)
     plain.fit("shirt", body[:30], target[:30], mask)
     anchored.fit("shirt", body[:30], target[:30], mask, template)
     on = mask.expand_as(body[0]) > 0
@@ -277,6 +277,43 @@ def test_anchored_ridge_base_follows_the_body_pixel_and_falls_back_to_the_templa
     again.prepare(state, "")
     again.load_state_dict(state)
     torch.testing.assert_close(again(["shirt"] * 10, body[30:]), anchored(["shirt"] * 10, body[30:]))
+    old = {k: v for k, v in state.items() if not k.endswith("anchor_index")}  # saved before the fill
+    again = RidgeBase(components=8, lam=1.0, anchor=True)
+    again.prepare(old, "")
+    again.load_state_dict(old)
+    torch.testing.assert_close(again(["shirt"] * 10, body[30:]), anchored(["shirt"] * 10, body[30:]))
+
+
+def test_filled_anchor_follows_the_nearest_body_pixel_where_the_body_does_not_cover():
+    from skinfree.model.linear_base import RidgeBase, nearest_covered
+
+    cover = torch.zeros(2, 8, 8, dtype=torch.bool)
+    cover[0, 2:6, 2:6] = True
+    near = nearest_covered(cover)
+    assert near[0, 2, 3] == 2 * 8 + 3 and near[0, 0, 0] == 2 * 8 + 2 and near[0, 7, 4] == 5 * 8 + 4
+    assert (near[1] == -1).all()  # a view without body has nothing to follow
+    g = torch.Generator().manual_seed(0)
+    t, shape = 40, (2, 3, 8, 8)
+    body = torch.zeros(t, *shape)
+    body[:, 0, :, 2:6, 2:6] = 0.3 + 0.4 * torch.rand(t, 3, 4, 4, generator=g)
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    template = torch.full(shape, 0.4) * mask
+    src = near.view(-1)
+    flat = body.permute(0, 2, 1, 3, 4).reshape(t, 3, -1)  # (t, 3, V*H*W)
+    follow = flat[:, :, src.clamp(min=0)].reshape(t, 3, 2, 8, 8).permute(0, 2, 1, 3, 4)
+    target = torch.where((src >= 0).view(1, 2, 1, 8, 8), follow + 0.05, template + 0.1) * mask
+    filled = RidgeBase(components=8, lam=1.0, anchor=True)
+    unfilled = RidgeBase(components=8, lam=1.0, anchor=True, fill=False)
+    for rb in (filled, unfilled):
+        rb.fit("shirt", body[:30], target[:30], mask, template)
+    ring = (mask.expand_as(body[0]) > 0).clone()
+    ring[0, :, 2:6, 2:6] = False
+    ring[1] = False  # view 1: no body, both fall back to the template
+    err_f = (filled(["shirt"] * 10, body[30:]) - target[30:]).abs()
+    err_u = (unfilled(["shirt"] * 10, body[30:]) - target[30:]).abs()
+    on = mask.expand_as(body[0]) > 0
+    assert err_f[:, on].max() < 1e-4 < err_u[:, ring].mean()
     with pytest.raises(SkinfreeError, match="base_anchor needs model.base=ridge"):
         tiny("model.base=template", "model.base_anchor=true")
 

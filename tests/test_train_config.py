@@ -79,3 +79,35 @@ def test_identity_leaves_out_added_keys_at_their_old_value():
     plain = identity_dict(make_train_config("cpu"))
     assert "cross_pos" not in plain["model"]["refine"]
     assert identity_dict(make_train_config("cpu", ["model.refine.cross_pos=true"]))["model"]["refine"]["cross_pos"]
+
+
+#: The settings of a run's identity when the benchmark's models were trained (session 7). A setting added since
+#: must go into ADDED_KEYS with the value every earlier run had, or all trained image baselines look stale.
+_RECORDED_KEYS = {
+    "batch_size", "ckpt_every", "data.cache", "data.num_workers", "data.templates", "data.train_max_frames",
+    "data.val_max_frames", "data.val_split", "device", "iterations", "log_every", "max_minutes", "model.base",
+    "model.base_components", "model.base_lambda", "model.decoder.channels", "model.decoder.groups",
+    "model.decoder.min_channels", "model.decoder.res_blocks", "model.encoder.arch", "model.encoder.depth",
+    "model.encoder.embed_dim", "model.encoder.input_norm", "model.encoder.num_heads", "model.encoder.patch_size",
+    "model.encoder.resnet_dim", "model.encoder.timm_name", "model.encoder.trainable_blocks", "model.encoder.weights",
+    "model.image_size", "model.refine.body_attention", "model.refine.mlp_ratio", "model.refine.num_blocks",
+    "model.refine.num_heads", "model.separate_body_encoder", "optim.betas", "optim.grad_clip", "optim.lr",
+    "optim.min_lr_ratio", "optim.schedule", "optim.warmup_steps", "optim.weight_decay", "precision", "seed",
+    "threads", "val_every"}
+
+
+def _flat(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flat(v, prefix + k + ".")
+        else:
+            yield prefix + k
+
+
+def test_a_new_setting_at_its_old_value_keeps_run_identities():
+    from skinfree.train.config import identity_dict, make_train_config
+
+    new = set(_flat(identity_dict(make_train_config("cpu")))) - _RECORDED_KEYS
+    assert not new, f"settings {sorted(new)} are new: add them to ADDED_KEYS with the value earlier runs had"
+    changed = identity_dict(make_train_config("cpu", ["model.base_anchor=true"]))
+    assert changed["model"]["base_anchor"] is True  # a value other than the old one is part of the identity

@@ -37,7 +37,7 @@ from skinfree.body.base import BodyOutput
 from skinfree.config import config_to_dict
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
-from skinfree.fusion.fuse import Fuser, FusionConfig
+from skinfree.fusion.fuse import DEFAULT_PRESET, Fuser, FusionConfig
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_write_text
 from skinfree.model.network import predict_views
@@ -51,6 +51,8 @@ from skinfree.train.trainer import prepare_run
 
 RUN = "run"
 _RUN_DIGEST = ".baseline_digest"
+#: Settings that only change how a trained baseline predicts: changing them keeps the networks.
+PREDICT_ONLY = ("fusion_preset", "init_steps", "fusion_steps", "predict_batch")
 
 
 @dataclass
@@ -60,14 +62,14 @@ class ImageVariantConfig:
     Attributes:
         train_config: TrainConfig YAML file or preset name (``cpu``, ``paper``); None: the CPU default.
         train_overrides: ``key=value`` overrides of it (e.g. ``iterations=500``, ``model.image_size=128``).
-        fusion_preset: fusion preset (``full``, ``init``, ``init+Le``, ``init+Le+Lr``).
+        fusion_preset: fusion preset (``fast``, ``full``, ``init``, ``init+Le``, ``init+Le+Lr``), as our model's.
         init_steps, fusion_steps: override the preset's Adam steps (None: keep).
         predict_batch: frames per network / fusion batch when predicting.
     """
 
     train_config: str | None = None
     train_overrides: list[str] = field(default_factory=list)
-    fusion_preset: str = "full"
+    fusion_preset: str = DEFAULT_PRESET
     init_steps: int | None = None
     fusion_steps: int | None = None
     predict_batch: int = 16
@@ -151,11 +153,15 @@ class ImageBaseline(TorchBaseline):
         out_dir = Path(out_dir)
         clips = prepare_clips(dataset, template, "train")
         val_ids = dataset.clip_ids(split=tcfg.data.val_split, template=template) if tcfg.data.val_split else []
-        digest = config_digest({"name": self.name, "config": config_to_dict(cfg), "train": identity_dict(tcfg),
+        trained_by = {k: v for k, v in config_to_dict(cfg).items() if k not in PREDICT_ONLY}
+        digest = config_digest({"name": self.name, "config": trained_by, "train": identity_dict(tcfg),
                                 "template": template, "clips": [c.clip_id for c in clips], "val": val_ids,
                                 "plan": dataset.manifest.get("plan_digest"), "root": str(dataset.root.resolve())})
         if is_trained(out_dir, self.name, digest):
             self.__dict__.update(type(self).load(out_dir).__dict__)
+            if config_to_dict(self.config) != config_to_dict(cfg):  # new prediction settings, same networks
+                self.config, self._fuser = cfg, None
+                save_baseline(out_dir, self.name, cfg, self.meta, None, self.buffers)
             return
         # The completion marker goes first: a retrain interrupted later must not leave an old baseline.json
         # vouching for networks that are half-overwritten.

@@ -15,13 +15,13 @@ from skinfree.viz.viewer import DEFAULT_HOST, DEFAULT_PORT
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from skinfree.eval.evaluate import summarize
     from skinfree.eval.methods import merge_methods, parse_method
-    from skinfree.fusion.fuse import FusionConfig
+    from skinfree.fusion.fuse import DEFAULT_PRESET, FusionConfig
     from skinfree.pipeline.evaluate import evaluate_and_report
 
     set_threads(a.threads)
     fusion = fusion_settings(a.set)
     FusionConfig.from_spec(a.fusion, fusion)  # refuse a bad setting before any prediction
-    methods = [replace(m, fusion=a.fusion, fusion_overrides=fusion) if m.kind == "ours" else m
+    methods = [replace(m, fusion=a.fusion or DEFAULT_PRESET, fusion_overrides=fusion) if m.kind == "ours" else m
                for m in merge_methods([parse_method(s) for s in a.runs])]
     res, methods = evaluate_and_report(methods, a.data, a.out, fusion_ablation=a.fusion_ablation,
                                        images=not a.no_images, progress=not a.quiet)
@@ -44,7 +44,8 @@ def _register_evaluate(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--fusion-ablation", action="store_true",
                    help="also evaluate the first run with fusion stages switched off (Table 4, right)")
     e.add_argument("--no-images", action="store_true", help="tables and plots only")
-    e.add_argument("--fusion", default="full", help="fusion preset or YAML file for the training runs (default full)")
+    e.add_argument("--fusion", help="fusion preset (fast, full, init, ...) or YAML file for the training runs "
+                                     "(default fast: the linear fusion; full: the paper's Adam stages)")
     e.add_argument("--set", action="append", metavar="fusion.KEY=VALUE",
                    help="fusion setting override for the training runs, e.g. fusion.lambda_c=50 (repeatable)")
     add_threads_argument(e)

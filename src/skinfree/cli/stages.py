@@ -148,9 +148,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--template", help="garment (needed when the dataset holds several)")
     p.add_argument("--frames", type=int, default=60, help="frames for a generated motion")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate for a generated motion")
-    p.add_argument("--fusion", default="full",
-                   help="fusion preset: init, init+Le, init+Le+Lr, full (the paper's Adam stages) or fast (linear "
-                        "solves); or a YAML file of fusion settings")
+    p.add_argument("--fusion",
+                   help="fusion preset: fast (linear solves, the default), or init, init+Le, init+Le+Lr, full (the "
+                        "paper's Adam stages); or a YAML file of fusion settings")
     p.add_argument("--set", action="append", metavar="fusion.KEY=VALUE",
                    help="fusion setting override, e.g. fusion.lambda_e=50 (repeatable)")
     p.add_argument("--no-obj", action="store_true", help="write only the sequence .npz")

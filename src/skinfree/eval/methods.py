@@ -18,7 +18,7 @@ import numpy as np
 from skinfree.baselines.registry import predict_baseline
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
-from skinfree.fusion.fuse import FusionConfig
+from skinfree.fusion.fuse import DEFAULT_PRESET, FusionConfig
 from skinfree.fusion.predict import GarmentPredictor
 from skinfree.io import atomic_save_npz
 from skinfree.train.run import run_templates
@@ -40,7 +40,7 @@ class Method:
     kind: str
     path: Path
     role: str
-    fusion: str = "full"
+    fusion: str = DEFAULT_PRESET
     templates: list[str] | None = None
     parts: dict[str, Path] = field(default_factory=dict)
     fusion_overrides: list[str] = field(default_factory=list)
@@ -72,10 +72,10 @@ class Method:
 
 
 def fusion_ablation_methods(m: Method) -> list[Method]:
-    """``m`` with each reduced fusion preset (Table 4, right) and the fast linear fusion, labelled
-    ``LABEL [preset]``."""
+    """``m`` with the paper's fusion stages one by one (Table 4, right) and the other fusion mode, each but
+    ``m``'s own preset, labelled ``LABEL [preset]``."""
     return [replace(m, label=f"{m.label} [{f}]", role="fusion:" + f, fusion=f)
-            for f in (*FUSION_ABLATION[:-1], "fast")]
+            for f in (*FUSION_ABLATION, "fast") if f != m.fusion]
 
 
 def parse_method(spec: str) -> Method:

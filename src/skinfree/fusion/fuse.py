@@ -48,10 +48,15 @@ PRESETS: dict[str, dict] = {
     "fast": dict(mode="fast"),
 }
 
+#: The preset every command predicts with unless told otherwise. The linear fusion met the switch rule on the
+#: benchmark's held-out clips (RMSE 0.2-1.4 % lower than ``full``, STED 1.9-3.5x lower, inside-body 0.03-0.08 %
+#: against 0.39-0.85 %) at 1/40 of the cost; ``full`` stays the paper's setting for Table 4.
+DEFAULT_PRESET = "fast"
+
 
 @dataclass
 class FusionConfig:
-    """Fusion settings (paper defaults).
+    """Fusion settings (field defaults: the paper's; every command starts from :data:`DEFAULT_PRESET`).
 
     Attributes:
         init_steps: Adam steps of the initialisation stage (``L_e + lambda_rv L_rv``).
@@ -150,18 +155,20 @@ class FusionConfig:
 
     @classmethod
     def from_spec(cls, spec: str | os.PathLike | None = None, overrides: Sequence[str] = ()) -> "FusionConfig":
-        """Settings from a preset name (:data:`PRESETS`; None: ``"full"``) or a YAML file of these keys (at its
-        top level or under ``fusion:``), then ``fusion.KEY=VALUE`` overrides (values parsed as YAML; the
-        ``fusion.`` prefix may be left out), the way training settings are given.
+        """Settings from a preset name (:data:`PRESETS`; None: :data:`DEFAULT_PRESET`) or a YAML file of these
+        keys (at its top level or under ``fusion:``, on top of the default preset; ``mode: paper`` for the
+        paper's stages), then ``fusion.KEY=VALUE`` overrides (values parsed as YAML; the ``fusion.`` prefix may
+        be left out), the way training settings are given.
 
         Raises:
             SkinfreeError: neither a preset nor a readable YAML mapping, an unknown key, or a bad value.
         """
-        name = "full" if spec is None else str(spec)
+        name = DEFAULT_PRESET if spec is None else str(spec)
         data = config_to_dict(cls())
         if name in PRESETS:
             data.update(PRESETS[name])
         else:
+            data.update(PRESETS[DEFAULT_PRESET])
             if not Path(name).is_file():
                 raise SkinfreeError(f"fusion {name!r} is neither a preset ({', '.join(PRESETS)}) nor a YAML file")
             loaded = read_yaml_mapping(name, "fusion file")
@@ -212,7 +219,7 @@ class Fuser:
         faces: (F, 3) triangles.
         raster: the template's :class:`TemplateRaster` (the same one the images were rendered with).
         garment_type: picks the default ``lambda_rn``.
-        config: settings; paper defaults if None.
+        config: settings; None: the :data:`DEFAULT_PRESET`.
     """
 
     def __init__(
@@ -223,7 +230,7 @@ class Fuser:
         garment_type: str = "custom",
         config: FusionConfig | None = None,
     ) -> None:
-        self.config = config or FusionConfig()
+        self.config = config or FusionConfig.preset(DEFAULT_PRESET)
         self.config.validate()
         v = template_vertices
         v = v.detach().cpu() if torch.is_tensor(v) else torch.as_tensor(np.asarray(v))
@@ -514,7 +521,7 @@ def fuse(
         nrm_images: (B, V, 3, H, W) decoded unit normal images (None only with ``use_normal=False``).
         body_vertices: (B, Vb, 3) posed bodies for the collision loss (None: no collision term).
         body_faces: (Fb, 3).
-        config: :class:`FusionConfig` (paper defaults if None).
+        config: :class:`FusionConfig` (None: the :data:`DEFAULT_PRESET`).
         garment_type: "tshirt", "pants", ... (sets the default lambda_rn).
 
     Returns:

@@ -15,7 +15,7 @@ import torch
 
 from skinfree.body import get_body
 from skinfree.errors import SkinfreeError
-from skinfree.fusion.fuse import Fuser, FusionConfig
+from skinfree.fusion.fuse import DEFAULT_PRESET, Fuser, FusionConfig
 from skinfree.geometry.frames import from_body_frame, to_body_frame
 from skinfree.io import read_json
 from skinfree.model.predictor import TransferPredictor
@@ -70,7 +70,7 @@ class GarmentPredictor:
                                 f"rendered at {meta['image_size']} px")
         self.cache = RenderCache(dataset_dir or meta["dataset"], meta["image_size"], meta["fov_deg"],
                                  meta["margin"], encoding=PositionEncoding.from_dict(meta["encoding"]))
-        self.fusion = fusion or FusionConfig()
+        self.fusion = fusion or FusionConfig.preset(DEFAULT_PRESET)
         self._fusers: dict = {}
         self.templates: list[str] = run_templates(run) or list(meta.get("templates") or self.dataset.template_names)
 

@@ -91,10 +91,12 @@ class ModelConfig:
             frames before training (beyond the paper; :mod:`skinfree.model.linear_base`).
         base_components: principal components of the body images the ridge base uses.
         base_lambda: ridge damping relative to the mean component variance.
-        base_anchor: the ridge fits the residual over a pixel-aligned anchor (the posed-body pixel plus its
-            mean offset where the template body covers the pixel, the template plus its mean offset
-            elsewhere) instead of the image itself (beyond the paper; needs ``base: ridge``). Position
-            network only: the normal network keeps the plain ridge.
+        base_anchor: the ridge fits the residual over a pixel-aligned anchor (a posed-body pixel of the same
+            view plus its mean training offset) instead of the image itself (beyond the paper; needs
+            ``base: ridge``). Position network only: the normal network keeps the plain ridge.
+        base_anchor_fill: with ``base_anchor``, a garment pixel the rest body does not cover follows the
+            nearest covered body pixel of its view (False: the template plus its mean offset, which cannot
+            follow a lifted leg; see :mod:`skinfree.model.linear_base`).
     """
 
     image_size: int = 256
@@ -106,6 +108,7 @@ class ModelConfig:
     base_components: int = 32
     base_lambda: float = 1.0
     base_anchor: bool = False
+    base_anchor_fill: bool = True
 
     def validate(self) -> None:
         """Raise :class:`SkinfreeError` for combinations no network can be built from."""

@@ -14,10 +14,13 @@ target images at the covered garment pixels and ``s`` the mean component varianc
 the images' own encoding ([0, 1] RGB), so it serves positions and normals alike.
 
 With ``anchor`` (``model.base_anchor``) the ridge maps the body image to the residual over a pixel-aligned
-anchor instead of to the image itself: where the template body covers a pixel, the posed-body pixel plus
-its mean training offset to the garment; elsewhere the template plus its mean offset. The anchor moves with
-the body locally, so poses far from the training set do not swing the whole map (benchmark pants, held-out
-mocap: image error 39.2 -> 30.3 mm).
+anchor instead of to the image itself: each garment pixel follows a posed-body pixel of the same view (its
+own where the rest body covers it, else the nearest covered one, ``fill``) plus its mean training offset to
+the garment. The anchor moves with the body locally, so poses far from the training set do not swing the
+whole map. Benchmark held-out frames, mean per-pixel position error in mm, procedural / mocap, ridge on
+the image -> ridge over the anchor: pants 26.6 / 79.1 -> 24.1 / 47.8, t-shirt 18.1 / 31.4 -> 16.0 / 20.6,
+skirt 21.7 / 38.1 -> 21.4 / 38.3. Without ``fill`` uncovered pixels (32 % of the pants') follow the
+template plus its mean offset instead, and cannot follow a lifted leg (pants mocap 60.7).
 """
 
 from __future__ import annotations
@@ -29,7 +32,23 @@ from torch import nn
 
 from skinfree.errors import SkinfreeError
 
-_FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const")
+_FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
+           "anchor_index")
+
+
+def nearest_covered(covered: torch.Tensor) -> torch.Tensor:
+    """(V, H, W) flat index into V*H*W of the nearest covered pixel of the same view (Euclidean, in pixels;
+    a covered pixel maps to itself), for a (V, H, W) bool cover; -1 in a view with no covered pixel."""
+    from scipy import ndimage
+
+    v, h, w = covered.shape
+    out = torch.full((v, h, w), -1, dtype=torch.long)
+    for k in range(v):
+        c = covered[k].cpu().numpy()
+        if c.any():
+            _, (iy, ix) = ndimage.distance_transform_edt(~c, return_indices=True)
+            out[k] = torch.from_numpy(k * h * w + iy * w + ix)
+    return out
 
 
 class RidgeBase(nn.Module):
@@ -37,16 +56,18 @@ class RidgeBase(nn.Module):
 
     Buffers ``<garment>__<field>`` (fields: ``x_index`` (Dx,) / ``y_index`` (Dy,) flat indices of the
     covered body / garment pixels into V*3*H*W, ``mean_x`` (Dx,), ``basis`` (Dx, k), ``weight`` (k, Dy),
-    ``mean_y`` (Dy,); with ``anchor`` also ``anchor_mask`` (Dy,), 1 where the body covers the pixel, and
-    ``anchor_const`` (Dy,), the anchor being ``anchor_mask * body + anchor_const``) are saved with the
-    network's weights.
+    ``mean_y`` (Dy,); with ``anchor`` also ``anchor_index`` (Dy,), the flat index of the body pixel each
+    garment pixel follows, ``anchor_mask`` (Dy,), 1 where it has one, and ``anchor_const`` (Dy,), the anchor
+    being ``anchor_mask * body[anchor_index] + anchor_const``) are saved with the network's weights. A base
+    saved without ``anchor_index`` (before ``fill``) follows the body pixel at its own index.
     """
 
-    def __init__(self, components: int, lam: float, anchor: bool = False) -> None:
+    def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True) -> None:
         super().__init__()
         self.components = int(components)
         self.lam = float(lam)
         self.anchor = bool(anchor)
+        self.fill = bool(fill)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -95,11 +116,21 @@ class RidgeBase(nn.Module):
         if self.anchor:
             if template is None:
                 raise SkinfreeError(f"the anchored ridge base of {garment!r} needs the template image")
-            b = body.reshape(t, -1)[:, yi].double()
-            covered = (body.abs().amax((0, 2), keepdim=True)[0] > 0).expand_as(target[0]).reshape(-1)[yi].double()
+            v, c, h, w = target.shape[1:]
+            cover = body.abs().amax((0, 2)) > 0  # (V, H, W)
+            src = nearest_covered(cover) if self.fill else \
+                torch.where(cover, torch.arange(v * h * w).view(v, h, w), torch.tensor(-1))
+            # channel ch of pixel p follows channel ch of its source pixel
+            chan = torch.arange(c).view(1, c, 1, 1)
+            s = src.view(v, 1, h, w)
+            flat = (s // (h * w)) * c * h * w + chan * h * w + s % (h * w)
+            idx = torch.where(s >= 0, flat, torch.tensor(-1)).reshape(-1)[yi]
+            covered = (idx >= 0).double()
+            idx = idx.clamp(min=0)
+            b = body.reshape(t, -1)[:, idx].double()
             tpl = template.reshape(-1)[yi].double()
             const = covered * (y - b).mean(0) + (1 - covered) * (tpl + (y - tpl).mean(0))
-            anchor = (covered, const)
+            anchor = (covered, const, idx)
             y = y - (covered * b + const)
         mx, my = x.mean(0), y.mean(0)
         k = max(1, min(self.components, t - 1, x.shape[1]))
@@ -110,7 +141,7 @@ class RidgeBase(nn.Module):
         w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
         values = [xi, yi, mx.float(), basis.float(), w.float(), my.float()]
         if anchor is not None:
-            values += [anchor[0].float(), anchor[1].float()]
+            values += [anchor[0].float(), anchor[1].float(), anchor[2]]
         for name in _FIELDS:
             key = self._key(garment, name)
             if hasattr(self, key):
@@ -143,7 +174,8 @@ class RidgeBase(nn.Module):
             x = rows_in[:, p["x_index"]].to(p["basis"].dtype)
             y = ((x - p["mean_x"]) @ p["basis"]) @ p["weight"] + p["mean_y"]
             if "anchor_mask" in p:
-                y = y + p["anchor_mask"] * rows_in[:, p["y_index"]].to(y.dtype) + p["anchor_const"]
+                src = p.get("anchor_index", p["y_index"])
+                y = y + p["anchor_mask"] * rows_in[:, src].to(y.dtype) + p["anchor_const"]
             rows = flat_out[idx]
             rows[:, p["y_index"]] = y.to(out.dtype)
             flat_out[idx] = rows

@@ -80,8 +80,8 @@ class BenchmarkConfig:
         iterations: optimiser steps of every image-transfer network (None: the config's).
         train_overrides: extra ``key=value`` overrides of that training config.
         baseline_overrides: ``NAME.key=value`` settings of the baselines (``lbs.steps=500``).
-        fusion_overrides: ``fusion.key=value`` settings of our model's fusion (on the ``full`` preset and on
-            each preset of the fusion ablation).
+        fusion_overrides: ``fusion.key=value`` settings of our model's fusion (on the default preset and
+            on each preset of the fusion ablation).
         fusion_ablation: also evaluate our model with fusion stages switched off (Table 4, right).
         images: side-by-side pictures in the report.
     """
@@ -106,7 +106,7 @@ class BenchmarkConfig:
             self.methods = ["ours", *self.methods]
         from skinfree.fusion.fuse import FusionConfig
 
-        FusionConfig.from_spec("full", self.fusion_overrides)  # a bad fusion setting fails before any work
+        FusionConfig.from_spec(None, self.fusion_overrides)  # a bad fusion setting fails before any work
         if self.iterations is not None and self.iterations < 1:
             raise SkinfreeError("iterations must be >= 1")
         for o in self.baseline_overrides:
@@ -164,7 +164,7 @@ def _predict_unit(method: dict, data: str, report: str, clip_ids: list[str]) -> 
     return time.perf_counter() - t0
 
 
-def fingerprint(folder: Path, fusion: str = "full", fusion_overrides: list[str] | tuple[str, ...] = ()
+def fingerprint(folder: Path, fusion: str | None = None, fusion_overrides: list[str] | tuple[str, ...] = ()
                 ) -> str | None:
     """Identity of a cached prediction's source (None while the model is unfinished): the trained model's
     weights and the settings of the fusion preset ``fusion``, so a retrained model or a changed fusion

@@ -137,7 +137,9 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
 
 # Keys added after runs were first recorded, with the value every earlier run implicitly had: identities
 # leave them out at that value, so adding a setting does not make finished models look stale.
-ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False}
+# (base_anchor_fill matters only with base_anchor, whose two earlier runs were without it.)
+ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_anchor": False,
+                                 "model.base_anchor_fill": True}
 
 
 def identity_dict(cfg: TrainConfig) -> dict:
