@@ -3,7 +3,8 @@
 # 64x64 renders, a 4-block ViT of DINO's ViT-Ti width with 8x8 patches (8x8 = 64 tokens of width 192),
 # K=2 refinement blocks. No pretrained weights exist at this size, so the whole encoder is trained.
 # One change beyond the paper: the decoder's residual is added to a closed-form ridge map of the posed-body
-# image (model.base: ridge) instead of the template image.
+# image (model.base: ridge) instead of the template image; for positions the ridge fits the residual over a
+# pixel-aligned anchor, the posed body's pixel plus its mean offset (model.base_anchor).
 model:
   image_size: 64
   encoder:
@@ -31,6 +32,7 @@ model:
   base: ridge                 # beyond the paper: residual over a ridge map of the body image (paper: template)
   base_components: 32
   base_lambda: 1.0
+  base_anchor: true           # beyond the paper: the position ridge fits the residual over the posed-body pixel
 data:
   val_split: test
   val_max_frames: 96

@@ -30,6 +30,7 @@ model:
   base: ridge
   base_components: 32
   base_lambda: 1.0
+  base_anchor: true           # beyond the paper: the position ridge fits the residual over the posed-body pixel
 data:
   val_split: test
   val_max_frames: 64

@@ -106,6 +106,12 @@ def test_prediction_fingerprint_follows_model_and_fusion_settings(tmp_path, monk
     folder.mkdir()
     assert fingerprint(folder) is None  # unfinished
     (folder / "baseline.json").write_text('{"digest": "a"}')
+    assert fingerprint(folder) == fingerprint(folder, "init")  # a baseline's file holds its fusion settings
+    (folder / "baseline.json").unlink()
+    folder = tmp_path / "ours"
+    for m in ("pos", "nrm"):
+        (folder / m).mkdir(parents=True)
+        (folder / m / "state.json").write_text('{"step": 3}')
     full = fingerprint(folder)
     assert full == fingerprint(folder, DEFAULT_PRESET) and full != fingerprint(folder, "init")
     assert fingerprint(folder, "full") != fingerprint(folder, "fast")
@@ -113,5 +119,5 @@ def test_prediction_fingerprint_follows_model_and_fusion_settings(tmp_path, monk
     assert fingerprint(folder) != full  # a changed fusion default
     monkeypatch.undo()
     assert fingerprint(folder) == full
-    (folder / "baseline.json").write_text('{"digest": "b"}')
+    (folder / "pos" / "state.json").write_text('{"step": 4}')
     assert fingerprint(folder) != full  # a retrained model

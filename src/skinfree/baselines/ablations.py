@@ -11,9 +11,9 @@ so the ablated model trains and is evaluated exactly like ours:
 - ``template_base`` (w/o ridge base): the decoder's residual is added to the template image, as in the paper,
   instead of the CPU config's ridge map of the posed-body image (:mod:`skinfree.model.linear_base`); under a
   config that already uses the template (``paper``) it equals ours.
-- ``anchor_base`` (ours + pixel anchor; beyond the paper, a variant rather than an ablation): the ridge base
-  fits the residual over a pixel-aligned anchor, the posed-body pixel plus its mean offset
-  (``model.base_anchor``, :mod:`skinfree.model.linear_base`).
+- ``no_anchor`` (w/o pixel anchor): the position network's ridge base maps the body image to the garment
+  image itself instead of to the residual over the posed-body pixel plus its mean offset
+  (``model.base_anchor``); under a config without the anchor it equals ours.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from skinfree.errors import SkinfreeError
 NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_body_attn": ["model.refine.body_attention=false"],
     "resnet_encoder": ["model.encoder.arch=resnet50"],
-    "template_base": ["model.base=template"],
-    "anchor_base": ["model.base_anchor=true"],
+    "template_base": ["model.base=template", "model.base_anchor=false"],
+    "no_anchor": ["model.base_anchor=false"],
 }
 
 

@@ -58,7 +58,7 @@ def _methods() -> dict[str, BenchMethod]:
         BenchMethod("auto_uv", "Auto-UV", "baseline", "auto_uv"),
     ]
     labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder",
-              "template_base": "w/o ridge base", "anchor_base": "ours + pixel anchor (beyond the paper)"}
+              "template_base": "w/o ridge base", "no_anchor": "w/o pixel anchor (plain ridge base)"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 
@@ -167,8 +167,9 @@ def _predict_unit(method: dict, data: str, report: str, clip_ids: list[str]) -> 
 def fingerprint(folder: Path, fusion: str | None = None, fusion_overrides: list[str] | tuple[str, ...] = ()
                 ) -> str | None:
     """Identity of a cached prediction's source (None while the model is unfinished): the trained model's
-    weights and the settings of the fusion preset ``fusion``, so a retrained model or a changed fusion
-    default (say, after an upgrade) has its predictions redone."""
+    weights and, for our runs, the settings of the fusion preset ``fusion``, so a retrained model or a
+    changed fusion default (say, after an upgrade) has its predictions redone. A baseline's own file holds
+    all it predicts with (an image baseline's fusion too)."""
     from skinfree.baselines.store import config_digest
     from skinfree.config import config_to_dict
     from skinfree.fusion.fuse import FusionConfig
@@ -180,7 +181,8 @@ def fingerprint(folder: Path, fusion: str | None = None, fusion_overrides: list[
     h = hashlib.sha1()
     for f in files:
         h.update(f.read_bytes())
-    h.update(config_digest(config_to_dict(FusionConfig.from_spec(fusion, fusion_overrides))).encode())
+    if not (folder / "baseline.json").exists():
+        h.update(config_digest(config_to_dict(FusionConfig.from_spec(fusion, fusion_overrides))).encode())
     return h.hexdigest()[:16]
 
 
