@@ -7,7 +7,6 @@ Run: ``.venv/bin/python benchmarks/bench_baselines.py [DATASET]`` (one thread; D
 
 from __future__ import annotations
 
-import statistics
 import sys
 import tempfile
 import time
@@ -15,16 +14,7 @@ from pathlib import Path
 
 import torch
 
-
-def timeit(fn, repeat: int = 5, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+from _common import timeit
 
 
 def main() -> None:

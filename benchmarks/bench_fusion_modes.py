@@ -36,17 +36,14 @@ def main() -> int:
     from skinfree.errors import SkinfreeError
     from skinfree.eval.metrics import penetration, rmse, sted
     from skinfree.fusion.fuse import FusionConfig, Fuser
-    from skinfree.fusion.predict import GarmentPredictor
+    from _common import open_run
     from skinfree.fusion.synthetic import oracle_images
     from skinfree.geometry.frames import to_body_frame
     from skinfree.threads import set_threads
 
     try:
         set_threads(a.threads)
-        gp = GarmentPredictor(a.run, a.data)
-        g = a.garment or gp.templates[0]
-        if g not in gp.templates:
-            raise SkinfreeError(f"{a.run} was trained on {', '.join(gp.templates)}, not {g!r}")
+        gp, g = open_run(a.run, a.data, a.garment)
     except SkinfreeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -5,7 +5,6 @@ Run: ``.venv/bin/python benchmarks/bench_render.py`` (one thread; figures are me
 
 from __future__ import annotations
 
-import statistics
 import sys
 import tempfile
 import time
@@ -16,6 +15,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from _common import timeit  # noqa: E402
 from render_testutil import body_garment, make_dataset  # noqa: E402
 from skinfree.body import get_body  # noqa: E402
 from skinfree.render import (  # noqa: E402
@@ -25,17 +25,6 @@ from skinfree.render import (  # noqa: E402
     rasterize_template,
 )
 from skinfree.geometry import vertex_normals  # noqa: E402
-
-
-def timeit(fn, repeat: int = 5, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
 
 
 def sparse_operator(rend: AttributeRenderer) -> torch.Tensor:

@@ -30,6 +30,7 @@ model:
   base: template              # the paper: output = template + decoder residual
   base_components: 32
   base_lambda: 1.0
+  base_anchor: false
 data:
   val_split: test
   val_max_frames: 256

@@ -107,7 +107,7 @@ def _flat(d: dict, prefix: str = ""):
 def test_a_new_setting_at_its_old_value_keeps_run_identities():
     from skinfree.train.config import identity_dict, make_train_config
 
-    new = set(_flat(identity_dict(make_train_config("cpu")))) - _RECORDED_KEYS
+    old_defaults = ["model.base_anchor=false"]  # the CPU config anchors since; the runs of then did not
+    new = set(_flat(identity_dict(make_train_config("cpu", old_defaults)))) - _RECORDED_KEYS
     assert not new, f"settings {sorted(new)} are new: add them to ADDED_KEYS with the value earlier runs had"
-    changed = identity_dict(make_train_config("cpu", ["model.base_anchor=true"]))
-    assert changed["model"]["base_anchor"] is True  # a value other than the old one is part of the identity
+    assert identity_dict(make_train_config("cpu"))["model"]["base_anchor"] is True  # another value counts

@@ -125,7 +125,8 @@ class ModelConfig:
         if self.base not in ("template", "ridge"):
             raise SkinfreeError(f"model.base must be template or ridge, got {self.base!r}")
         if self.base_anchor and self.base != "ridge":
-            raise SkinfreeError("model.base_anchor needs model.base=ridge")
+            raise SkinfreeError("model.base_anchor needs model.base=ridge (with model.base=template set "
+                                "model.base_anchor=false too)")
         if self.base_components < 1 or not self.base_lambda >= 0:
             raise SkinfreeError("model.base_components must be >= 1 and model.base_lambda >= 0")
         if self.refine.num_blocks < 0:
@@ -137,11 +138,13 @@ class ModelConfig:
 def cpu_model_config() -> ModelConfig:
     """A small network that trains in minutes on a CPU: 64x64 images, a 4-block DINO ViT-Ti-width
     encoder with 8x8 patches (64 tokens of width 192), K=2 refinement blocks, and the ridge base (beyond
-    the paper: on the demo it took ours from 40.1 to 27.4 mm RMSE, LBS 27.5)."""
+    the paper: on the demo it took ours from 40.1 to 27.4 mm RMSE, LBS 27.5), anchored for positions
+    (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt)."""
     return ModelConfig(
         image_size=64,
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),
         refine=RefineConfig(num_blocks=2, num_heads=3),
         decoder=DecoderConfig(channels=128),
         base="ridge",
+        base_anchor=True,
     )
