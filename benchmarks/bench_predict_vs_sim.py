@@ -47,15 +47,16 @@ def _predictor(a, ds):
     gp = GarmentPredictor.__new__(GarmentPredictor)
     gp.run, gp.cache, gp.fusion, gp._fusers = None, cache, fusion, {}
     nets = {m: TransferNet(cfg.model, load_pretrained=False) for m in ("pos", "nrm")}
-    for net in nets.values():
+    for modality, net in nets.items():
         if net.ridge is not None:
             # untrained: a ridge base fitted to noise over every pixel costs at least what a real one does
-            # (a real base reads only the body's pixels)
+            # (a real base reads only the body's pixels); the anchor is for positions only, as in training
+            net.ridge.anchor = net.ridge.anchor and modality == "pos"
             g = torch.Generator().manual_seed(0)
             for name in ds.template_names:
                 shape = (max(4, cfg.model.base_components + 1), 2, 3, size, size)
                 net.ridge.fit(name, torch.rand(shape, generator=g), torch.rand(shape, generator=g),
-                              torch.ones(2, 1, size, size))
+                              torch.ones(2, 1, size, size), torch.rand(shape[1:], generator=g))
     gp.net = TransferPredictor(nets, cfg)
     gp.templates = ds.template_names
     base = f", ridge base ({cfg.model.base_components} components, fitted to noise)" if cfg.model.base == "ridge" else ""

@@ -14,6 +14,7 @@ DEMO = HERE.parent / "runs" / "demo"
 NEEDS_DEMO = {
     "bench_error_budget.py": ["--run", str(DEMO / "run")],
     "bench_fusion_modes.py": ["--run", str(DEMO / "run")],
+    "bench_linear_bases.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],
     "bench_predict_vs_sim.py": ["--data", str(DEMO / "data"), "--run", str(DEMO / "run"), "--garment", "tshirt"],
 }
 
