@@ -65,3 +65,19 @@ def test_demo_and_benchmark_honour_threads(tmp_path, monkeypatch):
     with pytest.raises(SystemExit):
         main(["benchmark", "--out", str(tmp_path / "b"), "--threads", "3"])
     assert seen == {"demo": 1, "benchmark": 3}
+
+
+def test_train_takes_threads(tmp_path, monkeypatch):
+    """``train --threads N`` is the config's ``threads`` (applied by the trainer); 0 is refused before any work."""
+    seen = {}
+
+    def fake_train_run(out, data, config, overrides, **kw):
+        seen["overrides"] = list(overrides)
+        return out
+
+    monkeypatch.setattr("skinfree.train.run.train_run", fake_train_run)
+    args = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "run")]
+    assert main(args + ["--threads", "3", "--set", "iterations=5"]) == 0
+    assert seen["overrides"] == ["iterations=5", "threads=3"]
+    seen.clear()
+    assert main(args + ["--threads", "0"]) == 2 and not seen

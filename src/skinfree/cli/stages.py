@@ -24,7 +24,10 @@ def _cmd_train(a: argparse.Namespace) -> int:
     from skinfree.train.run import train_run
 
     config = "cpu" if a.config is None and not a.resume else a.config
-    run = train_run(a.out, a.data, config, a.set or [], resume=a.resume, modality=a.modality)
+    if a.threads is not None and a.threads < 1:
+        raise SkinfreeError(f"--threads must be >= 1, got {a.threads}")
+    sets = [*(a.set or []), *([f"threads={a.threads}"] if a.threads is not None else [])]
+    run = train_run(a.out, a.data, config, sets, resume=a.resume, modality=a.modality)
     print(f"run: {run}")
     return 0
 
@@ -137,6 +140,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. iterations=500")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoints")
     t.add_argument("--modality", choices=("pos", "nrm", "both"), default="both")
+    t.add_argument("--threads", type=int, default=None,
+                   help="torch threads (the config's `threads`; the CPU config's is 1, measured fastest on a shared "
+                        "2-core machine)")
     t.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("predict", help="predict a garment sequence for a motion with a trained run")
