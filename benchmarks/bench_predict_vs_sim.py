@@ -30,6 +30,7 @@ def _predictor(a, ds):
     fusion = FusionConfig.preset(a.fusion)
     if a.run:
         return GarmentPredictor(a.run, a.data, fusion), f"trained run {a.run}"
+    from skinfree.model.linear_base import anchors
     from skinfree.model.network import TransferNet
     from skinfree.model.predictor import TransferPredictor
     from skinfree.render.encoding import PositionEncoding
@@ -50,8 +51,8 @@ def _predictor(a, ds):
     for modality, net in nets.items():
         if net.ridge is not None:
             # untrained: a ridge base fitted to noise over every pixel costs at least what a real one does
-            # (a real base reads only the body's pixels); the anchor is for positions only, as in training
-            net.ridge.anchor = net.ridge.anchor and modality == "pos"
+            # (a real base reads only the body's pixels)
+            net.ridge.anchor = net.ridge.anchor and anchors(modality)
             g = torch.Generator().manual_seed(0)
             for name in ds.template_names:
                 shape = (max(4, cfg.model.base_components + 1), 2, 3, size, size)

@@ -15,13 +15,13 @@ from skinfree.viz.viewer import DEFAULT_HOST, DEFAULT_PORT
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from skinfree.eval.evaluate import summarize
     from skinfree.eval.methods import merge_methods, parse_method
-    from skinfree.fusion.fuse import DEFAULT_PRESET, FusionConfig
+    from skinfree.fusion.fuse import FusionConfig
     from skinfree.pipeline.evaluate import evaluate_and_report
 
     set_threads(a.threads)
     fusion = fusion_settings(a.set)
     FusionConfig.from_spec(a.fusion, fusion)  # refuse a bad setting before any prediction
-    methods = [replace(m, fusion=a.fusion or DEFAULT_PRESET, fusion_overrides=fusion) if m.kind == "ours" else m
+    methods = [replace(m, fusion=a.fusion or m.fusion, fusion_overrides=fusion) if m.kind == "ours" else m
                for m in merge_methods([parse_method(s) for s in a.runs])]
     res, methods = evaluate_and_report(methods, a.data, a.out, fusion_ablation=a.fusion_ablation,
                                        images=not a.no_images, progress=not a.quiet)

@@ -36,6 +36,12 @@ _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_
            "anchor_index")
 
 
+def anchors(modality: str) -> bool:
+    """Whether ``model.base_anchor`` anchors the base of this modality: positions only (a position image is
+    the body's position plus an offset; the normal base stays the plain ridge)."""
+    return modality == "pos"
+
+
 def nearest_covered(covered: torch.Tensor) -> torch.Tensor:
     """(V, H, W) flat index into V*H*W of the nearest covered pixel of the same view (Euclidean, in pixels;
     a covered pixel maps to itself), for a (V, H, W) bool cover; -1 in a view with no covered pixel."""

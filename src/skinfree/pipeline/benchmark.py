@@ -174,14 +174,14 @@ def fingerprint(folder: Path, fusion: str | None = None, fusion_overrides: list[
     from skinfree.config import config_to_dict
     from skinfree.fusion.fuse import FusionConfig
 
-    files = [folder / "baseline.json"] if (folder / "baseline.json").exists() else \
-        [folder / "pos" / "state.json", folder / "nrm" / "state.json"]
+    baseline = (folder / "baseline.json").exists()
+    files = [folder / "baseline.json"] if baseline else [folder / "pos" / "state.json", folder / "nrm" / "state.json"]
     if not all(f.exists() for f in files):
         return None
     h = hashlib.sha1()
     for f in files:
         h.update(f.read_bytes())
-    if not (folder / "baseline.json").exists():
+    if not baseline:
         h.update(config_digest(config_to_dict(FusionConfig.from_spec(fusion, fusion_overrides))).encode())
     return h.hexdigest()[:16]
 

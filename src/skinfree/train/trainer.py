@@ -24,6 +24,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from skinfree.config import apply_overrides, config_from_dict, config_to_dict, read_config, save_config
 from skinfree.errors import SkinfreeError
+from skinfree.model.linear_base import anchors
 from skinfree.model.loss import masked_l1, masked_mae_sums
 from skinfree.model.network import MODALITIES, TransferNet, predict_views
 from skinfree.train.checkpoint import has_checkpoint, load_checkpoint, load_weights_into, save_checkpoint
@@ -217,8 +218,7 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
     for i, it in enumerate(items):
         groups.setdefault(str(it["template"]), []).append(i)
     out = {}
-    if modality != "pos":
-        net.ridge.anchor = False  # type: ignore[union-attr]  # model.base_anchor anchors positions only
+    net.ridge.anchor = net.ridge.anchor and anchors(modality)  # type: ignore[union-attr]
     for g, idx in groups.items():
         body = torch.stack([items[i][f"body_{modality}"] for i in idx]).float()
         tgt = torch.stack([items[i][f"target_{modality}"] for i in idx]).float()
