@@ -4,7 +4,8 @@
 # K=2 refinement blocks. No pretrained weights exist at this size, so the whole encoder is trained.
 # One change beyond the paper: the decoder's residual is added to a closed-form ridge map of the posed-body
 # image (model.base: ridge) instead of the template image; for positions the ridge fits the residual over a
-# pixel-aligned anchor, the posed body's pixel plus its mean offset (model.base_anchor).
+# pixel-aligned anchor, the posed body's pixel plus its mean offset (model.base_anchor), and the map from the
+# body image is a kernel ridge, linear plus Gaussian (model.base_kernel).
 model:
   image_size: 64
   encoder:
@@ -33,6 +34,8 @@ model:
   base_components: 32
   base_lambda: 1.0
   base_anchor: true           # beyond the paper: the position ridge fits the residual over the posed-body pixel
+  base_kernel: 10.0           # beyond the paper: a Gaussian kernel beside the linear one (kernel ridge base)
+  base_kernel_width: 0.5
 data:
   val_split: test
   val_max_frames: 96

@@ -31,6 +31,8 @@ model:
   base_components: 32
   base_lambda: 1.0
   base_anchor: false
+  base_kernel: 0.0
+  base_kernel_width: 0.5
 data:
   val_split: test
   val_max_frames: 256

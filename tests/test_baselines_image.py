@@ -156,7 +156,8 @@ def test_network_ablation_configs_build():
     from skinfree.model.network import TransferNet
     from skinfree.train.config import make_train_config
 
-    assert set(NETWORK_ABLATIONS) == {"no_body_attn", "resnet_encoder", "template_base", "no_anchor"}
+    assert set(NETWORK_ABLATIONS) == {"no_body_attn", "resnet_encoder", "template_base", "no_kernel",
+                                      "no_anchor"}
     with pytest.raises(SkinfreeError, match="unknown network ablation"):
         ablation_overrides("nope")
     cfgs = {n: make_train_config(None, ablation_overrides(n)) for n in NETWORK_ABLATIONS}
@@ -164,6 +165,8 @@ def test_network_ablation_configs_build():
     assert cfgs["resnet_encoder"].model.encoder.arch == "resnet50"
     assert cfgs["template_base"].model.base == "template" and cfgs["no_body_attn"].model.base == "ridge"
     assert not cfgs["no_anchor"].model.base_anchor and cfgs["no_body_attn"].model.base_anchor
+    assert cfgs["no_kernel"].model.base_kernel == 0 and cfgs["no_kernel"].model.base_anchor
+    assert cfgs["no_anchor"].model.base_kernel == 0 < cfgs["no_body_attn"].model.base_kernel
     assert cfgs["template_base"].model.base == "template" and not cfgs["template_base"].model.base_anchor
     for cfg in cfgs.values():
         torch.manual_seed(0)

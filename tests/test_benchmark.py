@@ -58,6 +58,14 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
         assert prediction_path(out / "report", lab, cid).stat().st_mtime_ns == stamp[lab]
         assert s3["metrics"]["tshirt"][lab] == s["metrics"]["tshirt"][lab]
 
+    # another network setting: the run is not reused but set aside and trained again
+    cfg4 = _cfg(tiny_dataset_dir, iterations=4, fusion_ablation=False)
+    cfg4.train_overrides.append("model.base_kernel=0")
+    run_benchmark(out, cfg4, jobs=1, threads=1, progress=False)
+    assert json.loads((run / "config.json").read_text())["model"]["base_kernel"] == 0
+    assert json.loads((run.with_name("ours.stale") / "config.json").read_text())["model"]["base_kernel"] == 10
+    assert json.loads((run / "pos" / "state.json").read_text())["step"] == 4
+
 
 def test_benchmark_refuses_bad_settings(tmp_path, tiny_dataset_dir):
     from skinfree.pipeline.benchmark import BenchmarkConfig, run_benchmark

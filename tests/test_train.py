@@ -318,13 +318,59 @@ def test_filled_anchor_follows_the_nearest_body_pixel_where_the_body_does_not_co
         tiny("model.base=template", "model.base_anchor=true")
 
 
-@pytest.mark.parametrize("anchor", [False, True])
-def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path, anchor):
+def test_kernel_ridge_base_learns_a_nonlinear_map_and_reverts_to_the_linear_one_far_away():
+    from skinfree.model.linear_base import RidgeBase
+
+    g = torch.Generator().manual_seed(0)
+    t, shape = 120, (2, 3, 8, 8)
+    pose = torch.rand(t, 3, generator=g) * 2 - 1
+    lift = torch.randn(3, 96, generator=g)
+    body = torch.zeros(t, *shape)
+    body[..., 2:6, 2:6] = (0.5 + 0.1 * pose @ lift).view(t, 2, 3, 4, 4)
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    bend = torch.randn(1, *shape, generator=g) * 0.05  # a fold whose depth is not linear in the pose
+    target = (0.4 + 0.1 * pose[:, :1, None, None, None] + bend * (3 * pose[:, :1] ** 2 - 1)
+              .view(t, 1, 1, 1, 1)) * mask
+    linear, kernel = RidgeBase(3, 1e-3), RidgeBase(3, 1e-3, kernel=3.0)
+    for rb in (linear, kernel):
+        rb.fit("shirt", body[:100], target[:100], mask)
+    on = mask.expand_as(body[0]) > 0
+    err = {n: float((rb(["shirt"] * 20, body[100:]) - target[100:]).abs()[:, on].mean())
+           for n, rb in (("linear", linear), ("kernel", kernel))}
+    assert err["kernel"] < 0.25 * err["linear"]
+    assert (kernel(["shirt"], body[:1]) * (1 - mask)).abs().max() == 0
+    far = body[:1].clone()
+    far[..., 2:6, 2:6] = (0.5 + 0.1 * pose[:1] * 20 @ lift).view(1, 2, 3, 4, 4)  # the Gaussian part is gone
+    torch.testing.assert_close(kernel(["shirt"], far),
+                               _linear_part(kernel, far), atol=1e-5, rtol=1e-4)
+    state = kernel.state_dict()
+    again = RidgeBase(3, 1e-3, kernel=3.0)
+    again.prepare(state, "")
+    again.load_state_dict(state)
+    torch.testing.assert_close(again(["shirt"] * 20, body[100:]), kernel(["shirt"] * 20, body[100:]))
+    with pytest.raises(SkinfreeError, match="base_kernel needs model.base=ridge"):
+        tiny("model.base=template", "model.base_anchor=false", "model.base_kernel=1")
+    with pytest.raises(SkinfreeError, match="base_kernel must be >= 0"):
+        tiny("model.base_kernel=-1")
+
+
+def _linear_part(rb, body: torch.Tensor) -> torch.Tensor:
+    """The kernel base's prediction without its Gaussian term (its linear map in the primal)."""
+    x = body.reshape(len(body), -1)[:, rb.shirt__x_index]
+    y = ((x - rb.shirt__mean_x) @ rb.shirt__basis) @ rb.shirt__weight + rb.shirt__mean_y
+    out = torch.zeros_like(body).view(len(body), -1)
+    out[:, rb.shirt__y_index] = y
+    return out.view_as(body)
+
+
+@pytest.mark.parametrize("anchor,kernel", [(False, 0), (True, 0), (True, 3)])
+def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path, anchor, kernel):
     from skinfree.model import TransferNet
     from skinfree.train.trainer import fit_ridge_base
 
     cfg = tiny("model.base=ridge", "model.base_components=8", "iterations=30", "val_every=15", "ckpt_every=30",
-               "optim.lr=3e-3", f"model.base_anchor={str(anchor).lower()}")
+               "optim.lr=3e-3", f"model.base_anchor={str(anchor).lower()}", f"model.base_kernel={kernel}")
     garments = ("shirt", "skirt")
     tr = SyntheticFrames(48, 16, templates=garments)
     va = SyntheticFrames(16, 16, templates=garments, seed=1)
@@ -340,6 +386,7 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path,
     models, saved = load_run(run)
     assert saved.model.base == "ridge" and models["pos"].ridge.garments == list(garments)
     assert saved.model.base_anchor == anchor and models["pos"].ridge.anchor == anchor
+    assert saved.model.base_kernel == kernel and hasattr(models["pos"].ridge, "shirt__kernel_alpha") == (kernel > 0)
     fit_ridge_base(net, tr, "nrm", quiet=True)  # normals keep the plain ridge
     assert not net.ridge.anchor and not any("anchor" in k for k, _ in net.ridge.named_buffers())
     hist = load_checkpoint(run / "pos", with_optim=False)[2]["history"]

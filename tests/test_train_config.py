@@ -107,7 +107,9 @@ def _flat(d: dict, prefix: str = ""):
 def test_a_new_setting_at_its_old_value_keeps_run_identities():
     from skinfree.train.config import identity_dict, make_train_config
 
-    old_defaults = ["model.base_anchor=false"]  # the CPU config anchors since; the runs of then did not
+    # the CPU config anchors and adds the kernel since; the runs of then did neither
+    old_defaults = ["model.base_anchor=false", "model.base_kernel=0"]
     new = set(_flat(identity_dict(make_train_config("cpu", old_defaults)))) - _RECORDED_KEYS
     assert not new, f"settings {sorted(new)} are new: add them to ADDED_KEYS with the value earlier runs had"
     assert identity_dict(make_train_config("cpu"))["model"]["base_anchor"] is True  # another value counts
+    assert identity_dict(make_train_config("cpu"))["model"]["base_kernel"] == 10.0

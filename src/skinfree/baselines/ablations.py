@@ -11,9 +11,11 @@ so the ablated model trains and is evaluated exactly like ours:
 - ``template_base`` (w/o ridge base): the decoder's residual is added to the template image, as in the paper,
   instead of the CPU config's ridge map of the posed-body image (:mod:`skinfree.model.linear_base`); under a
   config that already uses the template (``paper``) it equals ours.
-- ``no_anchor`` (w/o pixel anchor): the position network's ridge base maps the body image to the garment
-  image itself instead of to the residual over the posed-body pixel plus its mean offset
-  (``model.base_anchor``); under a config without the anchor it equals ours.
+- ``no_kernel`` (linear ridge base): the ridge base is linear in the body image's components, without the
+  Gaussian kernel (``model.base_kernel``); under a config without the kernel it equals ours.
+- ``no_anchor`` (plain ridge base): neither the kernel nor the pixel anchor: the ridge base maps the body
+  image linearly to the garment image itself instead of to the residual over the posed-body pixel plus its
+  mean offset (``model.base_anchor``). Against ``no_kernel`` it measures the anchor.
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ from skinfree.errors import SkinfreeError
 NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_body_attn": ["model.refine.body_attention=false"],
     "resnet_encoder": ["model.encoder.arch=resnet50"],
-    "template_base": ["model.base=template", "model.base_anchor=false"],
-    "no_anchor": ["model.base_anchor=false"],
+    "template_base": ["model.base=template", "model.base_anchor=false", "model.base_kernel=0"],
+    "no_kernel": ["model.base_kernel=0"],
+    "no_anchor": ["model.base_anchor=false", "model.base_kernel=0"],
 }
 
 

@@ -97,6 +97,11 @@ class ModelConfig:
         base_anchor_fill: with ``base_anchor``, a garment pixel the rest body does not cover follows the
             nearest covered body pixel of its view (False: the template plus its mean offset, which cannot
             follow a lifted leg; see :mod:`skinfree.model.linear_base`).
+        base_kernel: weight of a Gaussian kernel on the body image's components beside the linear one, so
+            the ridge base becomes a kernel ridge (beyond the paper; 0: linear). Relative to the linear
+            kernel's mean diagonal; needs ``base: ridge``.
+        base_kernel_width: the Gaussian's width, a multiple of the median squared distance between the
+            training frames' components.
     """
 
     image_size: int = 256
@@ -109,6 +114,8 @@ class ModelConfig:
     base_lambda: float = 1.0
     base_anchor: bool = False
     base_anchor_fill: bool = True
+    base_kernel: float = 0.0
+    base_kernel_width: float = 0.5
 
     def validate(self) -> None:
         """Raise :class:`SkinfreeError` for combinations no network can be built from."""
@@ -129,6 +136,11 @@ class ModelConfig:
                                 "model.base_anchor=false too)")
         if self.base_components < 1 or not self.base_lambda >= 0:
             raise SkinfreeError("model.base_components must be >= 1 and model.base_lambda >= 0")
+        if not self.base_kernel >= 0 or not self.base_kernel_width > 0:
+            raise SkinfreeError("model.base_kernel must be >= 0 and model.base_kernel_width > 0")
+        if self.base_kernel > 0 and self.base != "ridge":
+            raise SkinfreeError("model.base_kernel needs model.base=ridge (with model.base=template set "
+                                "model.base_kernel=0 too)")
         if self.refine.num_blocks < 0:
             raise SkinfreeError("model.refine.num_blocks must be >= 0")
         if self.decoder.channels % self.decoder.groups or self.decoder.min_channels % self.decoder.groups:
@@ -139,7 +151,8 @@ def cpu_model_config() -> ModelConfig:
     """A small network that trains in minutes on a CPU: 64x64 images, a 4-block DINO ViT-Ti-width
     encoder with 8x8 patches (64 tokens of width 192), K=2 refinement blocks, and the ridge base (beyond
     the paper: on the demo it took ours from 40.1 to 27.4 mm RMSE, LBS 27.5), anchored for positions
-    (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt)."""
+    (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt), with a Gaussian kernel
+    beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips)."""
     return ModelConfig(
         image_size=64,
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),
@@ -147,4 +160,5 @@ def cpu_model_config() -> ModelConfig:
         decoder=DecoderConfig(channels=128),
         base="ridge",
         base_anchor=True,
+        base_kernel=10.0,
     )

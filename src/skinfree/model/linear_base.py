@@ -21,6 +21,15 @@ whole map. Benchmark held-out frames, mean per-pixel position error in mm, proce
 the image -> ridge over the anchor: pants 26.6 / 79.1 -> 24.1 / 47.8, t-shirt 18.1 / 31.4 -> 16.0 / 20.6,
 skirt 21.7 / 38.1 -> 21.4 / 38.3. Without ``fill`` uncovered pixels (32 % of the pants') follow the
 template plus its mean offset instead, and cannot follow a lifted leg (pants mocap 60.7).
+
+With ``kernel`` (``model.base_kernel``) the map from the components ``z`` is a kernel ridge instead of a linear
+one: kernel ``z z'^T + c exp(-|z - z'|^2 / (width m))``, with ``m`` the median squared distance between
+training frames and ``c = kernel`` times the mean of ``z z^T``'s diagonal. The linear part still extrapolates
+as before; the Gaussian part adds what the linear map misses near the training poses and fades to zero far
+from them. Solved in closed form on the training frames (dual ridge, same damping), so it adds no training
+step. Benchmark held-out frames, mm, procedural / mocap, anchored linear -> kernel 10 at width 0.5: pants
+24.9 / 48.6 -> 21.9 / 46.5, t-shirt 16.2 / 21.0 -> 14.8 / 20.0, skirt 21.6 / 38.7 -> 21.3 / 37.9, dress
+31.6 / 49.4 -> 31.5 / 49.0.
 """
 
 from __future__ import annotations
@@ -33,7 +42,14 @@ from torch import nn
 from skinfree.errors import SkinfreeError
 
 _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
-           "anchor_index")
+           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale")
+# the dual solve is (T x T): past this many training frames an even subset of them is used
+KERNEL_MAX_FRAMES = 4096
+
+
+def _rbf(z: torch.Tensor, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """(B, T) Gaussian kernel ``exp(-|z - p|^2 * scale)`` of components (B, k) against points (T, k)."""
+    return torch.exp(-torch.cdist(z, points.to(z.dtype)).square() * scale.to(z.dtype))
 
 
 def anchors(modality: str) -> bool:
@@ -64,16 +80,21 @@ class RidgeBase(nn.Module):
     covered body / garment pixels into V*3*H*W, ``mean_x`` (Dx,), ``basis`` (Dx, k), ``weight`` (k, Dy),
     ``mean_y`` (Dy,); with ``anchor`` also ``anchor_index`` (Dy,), the flat index of the body pixel each
     garment pixel follows, ``anchor_mask`` (Dy,), 1 where it has one, and ``anchor_const`` (Dy,), the anchor
-    being ``anchor_mask * body[anchor_index] + anchor_const``) are saved with the network's weights. A base
-    saved without ``anchor_index`` (before ``fill``) follows the body pixel at its own index.
+    being ``anchor_mask * body[anchor_index] + anchor_const``; with ``kernel`` also ``kernel_points`` (T, k),
+    the training frames' components, ``kernel_alpha`` (T, Dy), their weights, and ``kernel_scale`` (), the
+    Gaussian's inverse width) are saved with the network's weights. A base saved without ``anchor_index``
+    (before ``fill``) follows the body pixel at its own index.
     """
 
-    def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True) -> None:
+    def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
+                 kernel: float = 0.0, kernel_width: float = 0.5) -> None:
         super().__init__()
         self.components = int(components)
         self.lam = float(lam)
         self.anchor = bool(anchor)
         self.fill = bool(fill)
+        self.kernel = float(kernel)
+        self.kernel_width = float(kernel_width)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -114,6 +135,9 @@ class RidgeBase(nn.Module):
         t = body.shape[0]
         if t < 2:
             raise SkinfreeError(f"the ridge base of {garment!r} needs at least 2 training frames, got {t}")
+        if self.kernel > 0 and t > KERNEL_MAX_FRAMES:
+            keep = torch.linspace(0, t - 1, KERNEL_MAX_FRAMES).round().long()
+            body, target, t = body[keep], target[keep], KERNEL_MAX_FRAMES
         xi = torch.nonzero(body.reshape(t, -1).abs().amax(0) > 0).squeeze(1)
         yi = torch.nonzero((mask > 0.5).expand_as(target[0]).reshape(-1)).squeeze(1)
         x = body.reshape(t, -1)[:, xi].double()
@@ -144,17 +168,31 @@ class RidgeBase(nn.Module):
         basis = vt[:k].T.contiguous()
         z = (x - mx) @ basis
         reg = self.lam * float((z * z).sum(0).mean()) + 1e-12
-        w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
-        values = [xi, yi, mx.float(), basis.float(), w.float(), my.float()]
+        values = {"x_index": xi, "y_index": yi, "mean_x": mx.float(), "basis": basis.float(), "mean_y": my.float()}
+        if self.kernel > 0:
+            lin = z @ z.T
+            d2 = torch.cdist(z, z).square()
+            med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
+            scale = torch.tensor(1.0 / (self.kernel_width * med), dtype=z.dtype)
+            c = self.kernel * float(lin.diagonal().mean())
+            rbf = _rbf(z, z, scale)
+            alpha = torch.linalg.solve(lin + c * rbf + reg * torch.eye(t, dtype=z.dtype), y - my)
+            w = z.T @ alpha  # the linear part in the primal
+            fitted = z @ w + c * rbf @ alpha
+            values.update(kernel_points=z.float(), kernel_alpha=(c * alpha).float(), kernel_scale=scale.float())
+        else:
+            w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
+            fitted = z @ w
+        values["weight"] = w.float()
         if anchor is not None:
-            values += [anchor[0].float(), anchor[1].float(), anchor[2]]
+            values.update(anchor_mask=anchor[0].float(), anchor_const=anchor[1].float(), anchor_index=anchor[2])
         for name in _FIELDS:
             key = self._key(garment, name)
             if hasattr(self, key):
                 delattr(self, key)
-        for name, v in zip(_FIELDS, values):
+        for name, v in values.items():
             self.register_buffer(self._key(garment, name), v.to(self.device_of()))
-        train_mae = float((z @ w + my - y).abs().mean())
+        train_mae = float((fitted - (y - my)).abs().mean())
         return {"frames": t, "components": k, "train_mae": train_mae}
 
     def device_of(self) -> torch.device:
@@ -178,7 +216,10 @@ class RidgeBase(nn.Module):
             p = {f: getattr(self, self._key(g, f)) for f in _FIELDS if hasattr(self, self._key(g, f))}
             rows_in = flat_in[idx]
             x = rows_in[:, p["x_index"]].to(p["basis"].dtype)
-            y = ((x - p["mean_x"]) @ p["basis"]) @ p["weight"] + p["mean_y"]
+            z = (x - p["mean_x"]) @ p["basis"]
+            y = z @ p["weight"] + p["mean_y"]
+            if "kernel_alpha" in p:
+                y = y + _rbf(z, p["kernel_points"], p["kernel_scale"]) @ p["kernel_alpha"]
             if "anchor_mask" in p:
                 src = p.get("anchor_index", p["y_index"])
                 y = y + p["anchor_mask"] * rows_in[:, src].to(y.dtype) + p["anchor_const"]

@@ -45,7 +45,8 @@ class TransferNet(nn.Module):
                               cfg.refine.body_attention, grid if cfg.refine.cross_pos else 0)
         self.decoder = Decoder(dim, grid, stride, cfg.decoder)
         self.ridge: RidgeBase | None = (RidgeBase(cfg.base_components, cfg.base_lambda, cfg.base_anchor,
-                                                     cfg.base_anchor_fill)
+                                                     cfg.base_anchor_fill, cfg.base_kernel,
+                                                     cfg.base_kernel_width)
                                           if cfg.base == "ridge" else None)
 
     def check_images(self, x: torch.Tensor, name: str) -> None:

@@ -58,7 +58,8 @@ def _methods() -> dict[str, BenchMethod]:
         BenchMethod("auto_uv", "Auto-UV", "baseline", "auto_uv"),
     ]
     labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder",
-              "template_base": "w/o ridge base", "no_anchor": "w/o pixel anchor (plain ridge base)"}
+              "template_base": "w/o ridge base", "no_kernel": "w/o kernel (linear anchored ridge base)",
+              "no_anchor": "w/o kernel or pixel anchor (plain ridge base)"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 
@@ -141,9 +142,11 @@ def _train_unit(method: str, garment: str, data: str, out: str, cfg: BenchmarkCo
     if m.kind == "train":
         from skinfree.train.run import train_run
 
-        over = [*cfg.network_overrides(), *m.overrides, f"data.templates=[{garment}]"]
+        if _stale_settings(m, garment, Path(out), cfg):
+            _set_aside(Path(out))
         resume = (Path(out) / "config.json").exists()
-        train_run(out, data, cfg.train_config, over, resume=resume, modality="both", quiet=True)
+        train_run(out, data, cfg.train_config, _run_overrides(m, garment, cfg), resume=resume, modality="both",
+                  quiet=True)
     else:
         from skinfree.baselines.registry import fit_baseline
 
@@ -186,13 +189,43 @@ def fingerprint(folder: Path, fusion: str | None = None, fusion_overrides: list[
     return h.hexdigest()[:16]
 
 
-def _is_trained(m: BenchMethod, folder: Path, cfg: BenchmarkConfig) -> bool:
-    """Whether both networks of a training run reached their iterations (baselines check themselves)."""
-    if m.kind == "baseline":
+def _run_overrides(m: BenchMethod, garment: str, cfg: BenchmarkConfig) -> list[str]:
+    return [*cfg.network_overrides(), *m.overrides, f"data.templates=[{garment}]"]
+
+
+def _stale_settings(m: BenchMethod, garment: str, folder: Path, cfg: BenchmarkConfig) -> list[str]:
+    """The settings in which the training run in ``folder`` differs from what the benchmark asks now (the
+    iterations and the other resumable keys aside: a run with fewer steps is continued)."""
+    from skinfree.train.config import TrainConfig, config_differences, make_train_config
+    from skinfree.config import read_config
+
+    path = folder / "config.json"
+    if not path.exists():
+        return []
+    want = make_train_config(cfg.train_config, _run_overrides(m, garment, cfg))
+    return config_differences(read_config(TrainConfig, path), want)
+
+
+def _set_aside(folder: Path) -> None:
+    """Move a run trained with other settings to ``<folder>.stale`` (replacing an older one) so that it is
+    neither reused nor lost to the retraining."""
+    import shutil
+
+    aside = folder.with_name(folder.name + ".stale")
+    if aside.exists():
+        shutil.rmtree(aside)
+    folder.rename(aside)
+    log.warning("%s was trained with other settings: moved to %s, training again", folder, aside)
+
+
+def _is_trained(m: BenchMethod, garment: str, folder: Path, cfg: BenchmarkConfig) -> bool:
+    """Whether both networks of a training run reached their iterations with the settings asked for now
+    (baselines check themselves)."""
+    if m.kind == "baseline" or _stale_settings(m, garment, folder, cfg):
         return False
     from skinfree.train.config import make_train_config
 
-    want = make_train_config(cfg.train_config, [*cfg.network_overrides(), *m.overrides]).iterations
+    want = make_train_config(cfg.train_config, _run_overrides(m, garment, cfg)).iterations
     for mod in ("pos", "nrm"):
         p = folder / mod / "state.json"
         if not p.exists() or int(read_json(p).get("step", 0)) < want:
@@ -293,7 +326,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     for m in methods:
         for g in garments:
             folder = folders[(m.name, g)]
-            if m.kind == "train" and _is_trained(m, folder, cfg):
+            if m.kind == "train" and _is_trained(m, g, folder, cfg):
                 continue
             done = m.kind == "baseline" and (folder / "baseline.json").exists()
             weight = 1 if done else 30 + 120 * m.networks  # rough seconds, to weight the bar
