@@ -5,7 +5,8 @@
 On the dataset's train / test frames (every ``--every``-th, at ``--image-size``), the mean distance in mm
 between the garment's position image and: the template; the global ridge (``model.base: ridge``); the ridge
 over the pixel anchor without and with the nearest-body-pixel fill (``model.base_anchor``,
-``model.base_anchor_fill``); the filled anchor alone; the anchored ridge at other components and damping;
+``model.base_anchor_fill``); the anchored kernel ridge at several kernel weights and widths
+(``model.base_kernel``, ``model.base_kernel_width``); the filled anchor alone; the anchored ridge at other components and damping;
 and a per-pixel local ridge on the body's tangents around each anchor. Procedural and mocap test clips
 (``@`` in the clip name) apart; the last line names the best.
 """
@@ -61,8 +62,9 @@ def main() -> int:
 
     rows: list[tuple[str, tuple[float, float]]] = []
 
-    def ridge(k: int, lam: float, anchor: bool, fill: bool = True) -> RidgeBase:
-        rb = RidgeBase(k, lam, anchor=anchor, fill=fill)
+    def ridge(k: int, lam: float, anchor: bool, fill: bool = True, kernel: float = 0.0,
+              width: float = 0.5) -> RidgeBase:
+        rb = RidgeBase(k, lam, anchor=anchor, fill=fill, kernel=kernel, kernel_width=width)
         rb.fit(g, tr["body_pos"].float(), tr["target_pos"].float(), tr["mask"].float(), tr["template_pos"][0].float())
         return rb
 
@@ -72,7 +74,12 @@ def main() -> int:
     rows.append(("copy the template", err(te["template_pos"], te)))
     rows.append(("ridge, 32 components (global map)", err(run(ridge(32, 1.0, False)), te)))
     rows.append(("anchored ridge, no fill", err(run(ridge(32, 1.0, True, fill=False)), te)))
-    rows.append(("anchored ridge, filled (the CPU default)", err(run(ridge(32, 1.0, True)), te)))
+    rows.append(("anchored ridge, filled", err(run(ridge(32, 1.0, True)), te)))
+    for kern, width in ((3.0, 0.5), (10.0, 0.5), (30.0, 0.5), (10.0, 0.25), (10.0, 1.0)):
+        name = f"anchored kernel ridge, kernel={kern:g}, width={width:g}"
+        if (kern, width) == (10.0, 0.5):
+            name += " (the CPU default)"
+        rows.append((name, err(run(ridge(32, 1.0, True, kernel=kern, width=width)), te)))
     rows.append(("filled anchor alone", err(run(ridge(1, 1e9, True)), te)))
     for k, lam in ((8, 1.0), (16, 1.0), (64, 1.0), (32, 0.1), (32, 10.0)):
         rows.append((f"anchored ridge, k={k}, lambda={lam:g}", err(run(ridge(k, lam, True)), te)))
@@ -111,9 +118,9 @@ def main() -> int:
     n_tr, n_te = len(tr["body_pos"]), len(te["body_pos"])
     print(f"{g}: {n_tr} training, {n_te} held-out frames ({int(te['mocap'].sum())} mocap), {a.image_size} px; "
           "mean position-image error, mm")
-    print(f"{'':44s} procedural   mocap")
+    print(f"{'':62s} procedural   mocap")
     for name, (p, m) in rows:
-        print(f"{name:44s} {p:10.2f} {m:7.2f}")
+        print(f"{name:62s} {p:10.2f} {m:7.2f}")
     best = min(rows, key=lambda r: sum(r[1]))
     print(f"best: {best[0]} ({best[1][0]:.2f} / {best[1][1]:.2f})")
     return 0

@@ -3,7 +3,8 @@
 Stages: simulate the preset -> train every method on every garment (one model per garment, as in the
 paper's protocol) -> predict the held-out clips -> ``skinfree evaluate`` -> report. Each unit of work
 (one method on one garment, one method's predictions of one garment) is skipped when its output is already
-complete, and the units run in ``jobs`` worker processes of one torch thread each, so a 2-core machine
+complete (a training run made with other settings than asked is moved to ``METHOD.stale`` and trained again),
+and the units run in ``jobs`` worker processes of one torch thread each, so a 2-core machine
 trains two models at once. Folder::
 
     OUT/data/                     the simulated dataset (unless --data names one)
