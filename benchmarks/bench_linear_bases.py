@@ -6,7 +6,7 @@ On the dataset's train / test frames (every ``--every``-th, at ``--image-size``)
 between the garment's position image and: the template; the global ridge (``model.base: ridge``); the ridge
 over the pixel anchor without and with the nearest-body-pixel fill (``model.base_anchor``,
 ``model.base_anchor_fill``); the anchored kernel ridge at several kernel weights and widths
-(``model.base_kernel``, ``model.base_kernel_width``); the filled anchor alone; the anchored ridge at other components and damping;
+(``model.base_kernel``, ``model.base_kernel_width``, ``model.base_kernel_rank``); the filled anchor alone; the anchored ridge at other components and damping;
 and a per-pixel local ridge on the body's tangents around each anchor. Procedural and mocap test clips
 (``@`` in the clip name) apart; the last line names the best.
 """
@@ -63,8 +63,8 @@ def main() -> int:
     rows: list[tuple[str, tuple[float, float]]] = []
 
     def ridge(k: int, lam: float, anchor: bool, fill: bool = True, kernel: float = 0.0,
-              width: float = 0.5) -> RidgeBase:
-        rb = RidgeBase(k, lam, anchor=anchor, fill=fill, kernel=kernel, kernel_width=width)
+              width: float = 0.5, rank: int = 128) -> RidgeBase:
+        rb = RidgeBase(k, lam, anchor=anchor, fill=fill, kernel=kernel, kernel_width=width, kernel_rank=rank)
         rb.fit(g, tr["body_pos"].float(), tr["target_pos"].float(), tr["mask"].float(), tr["template_pos"][0].float())
         return rb
 
@@ -75,11 +75,12 @@ def main() -> int:
     rows.append(("ridge, 32 components (global map)", err(run(ridge(32, 1.0, False)), te)))
     rows.append(("anchored ridge, no fill", err(run(ridge(32, 1.0, True, fill=False)), te)))
     rows.append(("anchored ridge, filled", err(run(ridge(32, 1.0, True)), te)))
-    for kern, width in ((3.0, 0.5), (10.0, 0.5), (30.0, 0.5), (10.0, 0.25), (10.0, 1.0)):
-        name = f"anchored kernel ridge, kernel={kern:g}, width={width:g}"
-        if (kern, width) == (10.0, 0.5):
+    for kern, width, rank in ((3.0, 0.5, 128), (10.0, 0.5, 128), (30.0, 0.5, 128), (10.0, 0.25, 128),
+                              (10.0, 1.0, 128), (10.0, 0.5, 0), (10.0, 0.5, 32)):
+        name = f"anchored kernel ridge, kernel={kern:g}, width={width:g}, rank={rank or 'all'}"
+        if (kern, width, rank) == (10.0, 0.5, 128):
             name += " (the CPU default)"
-        rows.append((name, err(run(ridge(32, 1.0, True, kernel=kern, width=width)), te)))
+        rows.append((name, err(run(ridge(32, 1.0, True, kernel=kern, width=width, rank=rank)), te)))
     rows.append(("filled anchor alone", err(run(ridge(1, 1e9, True)), te)))
     for k, lam in ((8, 1.0), (16, 1.0), (64, 1.0), (32, 0.1), (32, 10.0)):
         rows.append((f"anchored ridge, k={k}, lambda={lam:g}", err(run(ridge(k, lam, True)), te)))
@@ -118,9 +119,9 @@ def main() -> int:
     n_tr, n_te = len(tr["body_pos"]), len(te["body_pos"])
     print(f"{g}: {n_tr} training, {n_te} held-out frames ({int(te['mocap'].sum())} mocap), {a.image_size} px; "
           "mean position-image error, mm")
-    print(f"{'':62s} procedural   mocap")
+    print(f"{'':70s} procedural   mocap")
     for name, (p, m) in rows:
-        print(f"{name:62s} {p:10.2f} {m:7.2f}")
+        print(f"{name:70s} {p:10.2f} {m:7.2f}")
     best = min(rows, key=lambda r: sum(r[1]))
     print(f"best: {best[0]} ({best[1][0]:.2f} / {best[1][1]:.2f})")
     return 0

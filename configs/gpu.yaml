@@ -33,6 +33,7 @@ model:
   base_anchor: true           # beyond the paper: the position ridge fits the residual over the posed-body pixel
   base_kernel: 10.0           # beyond the paper: a Gaussian kernel beside the linear one (kernel ridge base)
   base_kernel_width: 0.5
+  base_kernel_rank: 128
 data:
   val_split: test
   val_max_frames: 64

@@ -339,6 +339,11 @@ def test_kernel_ridge_base_learns_a_nonlinear_map_and_reverts_to_the_linear_one_
     err = {n: float((rb(["shirt"] * 20, body[100:]) - target[100:]).abs()[:, on].mean())
            for n, rb in (("linear", linear), ("kernel", kernel))}
     assert err["kernel"] < 0.25 * err["linear"]
+    low = RidgeBase(3, 1e-3, kernel=3.0, kernel_rank=2)  # the fold is one direction of the outputs
+    low.fit("shirt", body[:100], target[:100], mask)
+    assert low.shirt__kernel_alpha.shape == (100, 2) and low.shirt__kernel_out.shape[0] == 2
+    err_low = float((low(["shirt"] * 20, body[100:]) - target[100:]).abs()[:, on].mean())
+    assert err_low < 1.1 * err["kernel"] + 1e-4
     assert (kernel(["shirt"], body[:1]) * (1 - mask)).abs().max() == 0
     far = body[:1].clone()
     far[..., 2:6, 2:6] = (0.5 + 0.1 * pose[:1] * 20 @ lift).view(1, 2, 3, 4, 4)  # the Gaussian part is gone
@@ -351,7 +356,7 @@ def test_kernel_ridge_base_learns_a_nonlinear_map_and_reverts_to_the_linear_one_
     torch.testing.assert_close(again(["shirt"] * 20, body[100:]), kernel(["shirt"] * 20, body[100:]))
     with pytest.raises(SkinfreeError, match="base_kernel needs model.base=ridge"):
         tiny("model.base=template", "model.base_anchor=false", "model.base_kernel=1")
-    with pytest.raises(SkinfreeError, match="base_kernel must be >= 0"):
+    with pytest.raises(SkinfreeError, match="base_kernel and base_kernel_rank must be >= 0"):
         tiny("model.base_kernel=-1")
 
 

@@ -102,6 +102,8 @@ class ModelConfig:
             kernel's mean diagonal; needs ``base: ridge``.
         base_kernel_width: the Gaussian's width, a multiple of the median squared distance between the
             training frames' components.
+        base_kernel_rank: the Gaussian part's outputs are kept in this many main directions (0: all), so
+            its stored weights are (frames + pixels) x rank instead of frames x pixels.
     """
 
     image_size: int = 256
@@ -116,6 +118,7 @@ class ModelConfig:
     base_anchor_fill: bool = True
     base_kernel: float = 0.0
     base_kernel_width: float = 0.5
+    base_kernel_rank: int = 128
 
     def validate(self) -> None:
         """Raise :class:`SkinfreeError` for combinations no network can be built from."""
@@ -136,8 +139,8 @@ class ModelConfig:
                                 "model.base_anchor=false too)")
         if self.base_components < 1 or not self.base_lambda >= 0:
             raise SkinfreeError("model.base_components must be >= 1 and model.base_lambda >= 0")
-        if not self.base_kernel >= 0 or not self.base_kernel_width > 0:
-            raise SkinfreeError("model.base_kernel must be >= 0 and model.base_kernel_width > 0")
+        if not self.base_kernel >= 0 or not self.base_kernel_width > 0 or self.base_kernel_rank < 0:
+            raise SkinfreeError("model.base_kernel and base_kernel_rank must be >= 0 and model.base_kernel_width > 0")
         if self.base_kernel > 0 and self.base != "ridge":
             raise SkinfreeError("model.base_kernel needs model.base=ridge (with model.base=template set "
                                 "model.base_kernel=0 too)")

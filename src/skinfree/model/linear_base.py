@@ -42,7 +42,7 @@ from torch import nn
 from skinfree.errors import SkinfreeError
 
 _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
-           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale")
+           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out")
 # the dual solve is (T x T): past this many training frames an even subset of them is used
 KERNEL_MAX_FRAMES = 4096
 
@@ -82,12 +82,13 @@ class RidgeBase(nn.Module):
     garment pixel follows, ``anchor_mask`` (Dy,), 1 where it has one, and ``anchor_const`` (Dy,), the anchor
     being ``anchor_mask * body[anchor_index] + anchor_const``; with ``kernel`` also ``kernel_points`` (T, k),
     the training frames' components, ``kernel_alpha`` (T, Dy), their weights, and ``kernel_scale`` (), the
-    Gaussian's inverse width) are saved with the network's weights. A base saved without ``anchor_index``
+    Gaussian's inverse width; with ``kernel_rank`` r, ``kernel_alpha`` is (T, r) and ``kernel_out`` (r, Dy) maps
+    it to the pixels) are saved with the network's weights. A base saved without ``anchor_index``
     (before ``fill``) follows the body pixel at its own index.
     """
 
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
-                 kernel: float = 0.0, kernel_width: float = 0.5) -> None:
+                 kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0) -> None:
         super().__init__()
         self.components = int(components)
         self.lam = float(lam)
@@ -95,6 +96,7 @@ class RidgeBase(nn.Module):
         self.fill = bool(fill)
         self.kernel = float(kernel)
         self.kernel_width = float(kernel_width)
+        self.kernel_rank = int(kernel_rank)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -178,8 +180,17 @@ class RidgeBase(nn.Module):
             rbf = _rbf(z, z, scale)
             alpha = torch.linalg.solve(lin + c * rbf + reg * torch.eye(t, dtype=z.dtype), y - my)
             w = z.T @ alpha  # the linear part in the primal
-            fitted = z @ w + c * rbf @ alpha
-            values.update(kernel_points=z.float(), kernel_alpha=(c * alpha).float(), kernel_scale=scale.float())
+            gauss = c * alpha
+            if 0 < self.kernel_rank < min(gauss.shape):
+                # keep the Gaussian part's outputs in the span of its main directions on the training frames
+                _, _, vt = torch.linalg.svd(rbf @ gauss, full_matrices=False)
+                out = vt[: self.kernel_rank]
+                gauss = gauss @ out.T
+                values["kernel_out"] = out.float()
+                fitted = z @ w + rbf @ gauss @ out
+            else:
+                fitted = z @ w + rbf @ gauss
+            values.update(kernel_points=z.float(), kernel_alpha=gauss.float(), kernel_scale=scale.float())
         else:
             w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
             fitted = z @ w
@@ -219,7 +230,8 @@ class RidgeBase(nn.Module):
             z = (x - p["mean_x"]) @ p["basis"]
             y = z @ p["weight"] + p["mean_y"]
             if "kernel_alpha" in p:
-                y = y + _rbf(z, p["kernel_points"], p["kernel_scale"]) @ p["kernel_alpha"]
+                g_out = _rbf(z, p["kernel_points"], p["kernel_scale"]) @ p["kernel_alpha"]
+                y = y + (g_out @ p["kernel_out"] if "kernel_out" in p else g_out)
             if "anchor_mask" in p:
                 src = p.get("anchor_index", p["y_index"])
                 y = y + p["anchor_mask"] * rows_in[:, src].to(y.dtype) + p["anchor_const"]

@@ -46,7 +46,7 @@ class TransferNet(nn.Module):
         self.decoder = Decoder(dim, grid, stride, cfg.decoder)
         self.ridge: RidgeBase | None = (RidgeBase(cfg.base_components, cfg.base_lambda, cfg.base_anchor,
                                                      cfg.base_anchor_fill, cfg.base_kernel,
-                                                     cfg.base_kernel_width)
+                                                     cfg.base_kernel_width, cfg.base_kernel_rank)
                                           if cfg.base == "ridge" else None)
 
     def check_images(self, x: torch.Tensor, name: str) -> None:
