@@ -33,7 +33,7 @@ model:
   base_anchor: false
   base_kernel: 0.0
   base_kernel_width: 0.5
-  base_kernel_rank: 128
+  base_kernel_rank: 0
 data:
   val_split: test
   val_max_frames: 256

@@ -108,8 +108,29 @@ def test_a_new_setting_at_its_old_value_keeps_run_identities():
     from skinfree.train.config import identity_dict, make_train_config
 
     # the CPU config anchors and adds the kernel since; the runs of then did neither
-    old_defaults = ["model.base_anchor=false", "model.base_kernel=0"]
+    old_defaults = ["model.base_anchor=false", "model.base_kernel=0", "model.base_kernel_rank=0"]
     new = set(_flat(identity_dict(make_train_config("cpu", old_defaults)))) - _RECORDED_KEYS
     assert not new, f"settings {sorted(new)} are new: add them to ADDED_KEYS with the value earlier runs had"
     assert identity_dict(make_train_config("cpu"))["model"]["base_anchor"] is True  # another value counts
     assert identity_dict(make_train_config("cpu"))["model"]["base_kernel"] == 10.0
+
+
+def test_a_run_saved_before_a_setting_existed_reads_as_its_old_value():
+    # a saved config lacks the keys added after it: they take the dataclass default, which must be the value
+    # those runs had (else a changed run looks unchanged, or an unchanged one stale)
+    from skinfree.config import config_from_dict, config_to_dict
+    from skinfree.train.config import ADDED_KEYS
+
+    saved = config_to_dict(make_train_config("cpu"))
+    for key in ADDED_KEYS:
+        *path, last = key.split(".")
+        node = saved
+        for p in path:
+            node = node[p]
+        node.pop(last)
+    read = config_to_dict(config_from_dict(TrainConfig, saved))
+    for key, old in ADDED_KEYS.items():
+        node = read
+        for p in key.split("."):
+            node = node[p]
+        assert node == old, f"{key}: a run saved without it reads as {node!r}, but earlier runs had {old!r}"

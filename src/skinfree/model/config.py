@@ -118,7 +118,7 @@ class ModelConfig:
     base_anchor_fill: bool = True
     base_kernel: float = 0.0
     base_kernel_width: float = 0.5
-    base_kernel_rank: int = 128
+    base_kernel_rank: int = 0
 
     def validate(self) -> None:
         """Raise :class:`SkinfreeError` for combinations no network can be built from."""
@@ -164,4 +164,5 @@ def cpu_model_config() -> ModelConfig:
         base="ridge",
         base_anchor=True,
         base_kernel=10.0,
+        base_kernel_rank=128,
     )

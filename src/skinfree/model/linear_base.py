@@ -27,9 +27,10 @@ one: kernel ``z z'^T + c exp(-|z - z'|^2 / (width m))``, with ``m`` the median s
 training frames and ``c = kernel`` times the mean of ``z z^T``'s diagonal. The linear part still extrapolates
 as before; the Gaussian part adds what the linear map misses near the training poses and fades to zero far
 from them. Solved in closed form on the training frames (dual ridge, same damping), so it adds no training
-step. Benchmark held-out frames, mm, procedural / mocap, anchored linear -> kernel 10 at width 0.5: pants
-24.9 / 48.6 -> 21.9 / 46.5, t-shirt 16.2 / 21.0 -> 14.8 / 20.0, skirt 21.6 / 38.7 -> 21.3 / 37.9, dress
-31.6 / 49.4 -> 31.5 / 49.0.
+step. Its outputs are kept in the ``kernel_rank`` main directions of its fitted outputs (128: the same error
+as all to 0.01 mm, files 3-5x smaller). Benchmark held-out frames (``benchmarks/bench_linear_bases.py``), mean
+image error in mm, procedural / mocap, anchored linear -> kernel 10 at width 0.5: pants 24.1 / 47.8 -> 21.1 /
+45.7, t-shirt 16.0 / 20.6 -> 14.7 / 19.7, skirt 21.4 / 38.3 -> 21.1 / 37.5, dress 30.8 / 48.9 -> 30.7 / 48.3.
 """
 
 from __future__ import annotations

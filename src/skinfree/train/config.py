@@ -140,7 +140,7 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
 # (base_anchor_fill matters only with base_anchor, whose two earlier runs were without it.)
 ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_anchor": False,
                                  "model.base_anchor_fill": True, "model.base_kernel": 0.0,
-                                 "model.base_kernel_width": 0.5, "model.base_kernel_rank": 128}
+                                 "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0}
 
 
 def identity_dict(cfg: TrainConfig) -> dict:
