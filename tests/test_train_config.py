@@ -134,3 +134,14 @@ def test_a_run_saved_before_a_setting_existed_reads_as_its_old_value():
         for p in key.split("."):
             node = node[p]
         assert node == old, f"{key}: a run saved without it reads as {node!r}, but earlier runs had {old!r}"
+
+
+def test_a_setting_that_changes_nothing_is_no_difference():
+    from skinfree.train.config import config_differences, identity_dict
+
+    lin = make_train_config("cpu", ["model.base_kernel=0"])  # the CPU config's kernel rank rides along
+    assert config_differences(lin, make_train_config("cpu", ["model.base_kernel=0", "model.base_kernel_rank=0"])) == []
+    assert "base_kernel_rank" not in identity_dict(lin)["model"]
+    assert config_differences(make_train_config("cpu"), make_train_config("cpu", ["model.base_kernel_rank=0"])) == [
+        "model.base_kernel_rank"]
+    assert config_differences(lin, make_train_config("cpu")) == ["model.base_kernel", "model.base_kernel_rank"]

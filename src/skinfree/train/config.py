@@ -141,18 +141,34 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
 ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_anchor": False,
                                  "model.base_anchor_fill": True, "model.base_kernel": 0.0,
                                  "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0}
+# Added keys that change nothing while another setting is off: left out of identities then, whatever their value
+# (a linear ridge is the same model whichever kernel rank the config carries).
+INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),
+                                               "model.base_kernel_width": ("model.base_kernel", 0.0),
+                                               "model.base_kernel_rank": ("model.base_kernel", 0.0)}
+
+
+def _node(d: dict, key: str) -> tuple[dict, str]:
+    *path, last = key.split(".")
+    for p in path:
+        d = d.get(p, {})
+    return d, last
 
 
 def identity_dict(cfg: TrainConfig) -> dict:
-    """``config_to_dict(cfg)`` without the :data:`ADDED_KEYS` that hold their original value (for digests)."""
+    """``config_to_dict(cfg)`` without the :data:`ADDED_KEYS` that hold their original value or, by
+    :data:`INERT_UNLESS`, have no effect (for digests and for comparing a saved run with a config)."""
     d = config_to_dict(cfg)
-    for key, value in ADDED_KEYS.items():
-        *path, last = key.split(".")
-        node = d
-        for p in path:
-            node = node.get(p, {})
-        if node.get(last, value) == value:
-            node.pop(last, None)
+
+    def get(key: str):
+        node, last = _node(d, key)
+        return node.get(last, ADDED_KEYS.get(key))
+
+    drop = [key for key, old in ADDED_KEYS.items()
+            if get(key) == old or (key in INERT_UNLESS and get(INERT_UNLESS[key][0]) == INERT_UNLESS[key][1])]
+    for key in drop:  # after all checks: a key may be the switch of another
+        node, last = _node(d, key)
+        node.pop(last, None)
     return d
 
 
@@ -170,5 +186,5 @@ def config_differences(a: TrainConfig, b: TrainConfig, ignore: tuple[str, ...] =
             elif x.get(k) != y.get(k):
                 out.append(key)
 
-    walk(config_to_dict(a), config_to_dict(b), "")
+    walk(identity_dict(a), identity_dict(b), "")
     return out
