@@ -194,16 +194,16 @@ def _run_overrides(m: BenchMethod, garment: str, cfg: BenchmarkConfig) -> list[s
     return [*cfg.network_overrides(), *m.overrides, f"data.templates=[{garment}]"]
 
 
-def _stale_settings(m: BenchMethod, garment: str, folder: Path, cfg: BenchmarkConfig) -> list[str]:
-    """The settings in which the training run in ``folder`` differs from what the benchmark asks now (the
-    iterations and the other resumable keys aside: a run with fewer steps is continued)."""
-    from skinfree.train.config import TrainConfig, config_differences, make_train_config
+def _stale_settings(m: BenchMethod, garment: str, folder: Path, cfg: BenchmarkConfig, want=None) -> list[str]:
+    """The settings in which the training run in ``folder`` differs from ``want`` (default: what the benchmark
+    asks now), the iterations and the other resumable keys aside: a run with fewer steps is continued."""
     from skinfree.config import read_config
+    from skinfree.train.config import TrainConfig, config_differences, make_train_config
 
     path = folder / "config.json"
     if not path.exists():
         return []
-    want = make_train_config(cfg.train_config, _run_overrides(m, garment, cfg))
+    want = want or make_train_config(cfg.train_config, _run_overrides(m, garment, cfg))
     return config_differences(read_config(TrainConfig, path), want)
 
 
@@ -222,14 +222,16 @@ def _set_aside(folder: Path) -> None:
 def _is_trained(m: BenchMethod, garment: str, folder: Path, cfg: BenchmarkConfig) -> bool:
     """Whether both networks of a training run reached their iterations with the settings asked for now
     (baselines check themselves)."""
-    if m.kind == "baseline" or _stale_settings(m, garment, folder, cfg):
+    if m.kind == "baseline":
         return False
     from skinfree.train.config import make_train_config
 
-    want = make_train_config(cfg.train_config, _run_overrides(m, garment, cfg)).iterations
+    want = make_train_config(cfg.train_config, _run_overrides(m, garment, cfg))
+    if _stale_settings(m, garment, folder, cfg, want):
+        return False
     for mod in ("pos", "nrm"):
         p = folder / mod / "state.json"
-        if not p.exists() or int(read_json(p).get("step", 0)) < want:
+        if not p.exists() or int(read_json(p).get("step", 0)) < want.iterations:
             return False
     return True
 
