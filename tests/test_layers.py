@@ -17,7 +17,8 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 # Lowest first. Each entry is a layer; the names in one layer may not import each other.
 LAYERS: list[tuple[str, ...]] = [
     ("errors",),
-    ("io", "safe_pickle", "threads", "_warp"),
+    ("io",),
+    ("safe_pickle", "threads", "_warp"),
     ("config",),
     ("geometry",),
     ("body",),

@@ -61,15 +61,15 @@ def test_skinning_residual_zero_for_skinned_and_offset_for_shifted_truth():
     w /= w.sum(1, keepdims=True)
     rest, posed = _rigid(rng, j), _rigid(rng, t * j).reshape(t, j, 4, 4)
     tv = body_rest[rng.integers(0, v, n)] + 0.001 * rng.normal(size=(n, 3))
-    gt = skin_template(tv, body_rest, w, rest, posed)
-    assert skinning_residual(tv, gt, body_rest, w, rest, posed).max() < 1e-5  # float32 skinning
+    skinned = skin_template(tv, body_rest, w, rest, posed)
+    assert skinning_residual(skinned, skinned).max() == 0
     d = rng.normal(size=(t, n, 3))
     d *= 0.010 / np.linalg.norm(d, axis=-1, keepdims=True)
-    np.testing.assert_allclose(skinning_residual(tv, gt + d, body_rest, w, rest, posed), 0.010, atol=1e-5)
+    np.testing.assert_allclose(skinning_residual(skinned, skinned + d), 0.010, atol=1e-5)
     # an unskinned (rest-pose) truth is far from the skinned template
-    assert skinning_residual(tv, np.repeat(tv[None], t, 0), body_rest, w, rest, posed).mean() > 0.1
+    assert skinning_residual(skinned, np.repeat(tv[None], t, 0)).mean() > 0.1
     with pytest.raises(SkinfreeError):
-        skinning_residual(tv, gt[:, :-1], body_rest, w, rest, posed)
+        skinning_residual(skinned, skinned[:, :-1])
 
 
 def test_anny_body_is_linear_blend_skinning(body):
@@ -83,8 +83,9 @@ def test_anny_body_is_linear_blend_skinning(body):
     ro = body.forward(torch.zeros(1, j, 3), None, shape)
     po = body.forward(torch.from_numpy(m.poses), torch.from_numpy(m.root_translation), shape)
     rv = ro.vertices[0].numpy()
-    res = skinning_residual(rv, po.vertices.numpy(), rv, body.skinning_weights.numpy(),
-                            ro.bone_transforms[0].numpy(), po.bone_transforms.numpy())
+    skinned = skin_template(rv, rv, body.skinning_weights.numpy(), ro.bone_transforms[0].numpy(),
+                            po.bone_transforms.numpy())
+    res = skinning_residual(skinned, po.vertices.numpy())
     assert res.mean() < 5e-5 and res.max() < 2e-3, (res.mean(), res.max())
     # and a wrong convention (no inverse rest transform) is far off
     bad = skin_template(rv, rv, body.skinning_weights.numpy(), np.eye(4)[None].repeat(j, 0),

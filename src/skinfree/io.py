@@ -1,4 +1,5 @@
-"""Atomic file writes: a crash or a full disk never leaves a partial file behind."""
+"""Atomic file writes (a crash or a full disk never leaves a partial file behind) and reads that fail with a
+one-line :class:`SkinfreeError`."""
 
 from __future__ import annotations
 
@@ -67,6 +68,31 @@ def atomic_write_with(path: str | os.PathLike, writer: Callable[[Path], None]) -
     """Call ``writer(tmp_path)`` and rename the result onto ``path`` atomically."""
     with atomic_path(path) as tmp:
         writer(tmp)
+
+
+def read_bytes(path: str | os.PathLike, what: str = "") -> bytes:
+    """The contents of ``path``; a missing or unreadable file is a one-line :class:`SkinfreeError`.
+
+    ``what`` names the file in that message: ``what="joint map"`` -> ``joint map x.yaml does not exist``.
+    """
+    return _read(path, what, Path.read_bytes)
+
+
+def read_text(path: str | os.PathLike, what: str = "", *, encoding: str | None = None,
+              errors: str | None = None) -> str:
+    """The text of ``path`` (decoded as :meth:`pathlib.Path.read_text` does), with :func:`read_bytes`'s errors."""
+    return _read(path, what, lambda p: p.read_text(encoding=encoding, errors=errors))
+
+
+def _read(path: str | os.PathLike, what: str, read: Callable[[Path], Any]) -> Any:
+    path = Path(path)
+    label = f"{what} {path}" if what else str(path)
+    try:
+        return read(path)
+    except FileNotFoundError:
+        raise SkinfreeError(f"{label} does not exist") from None
+    except OSError as e:
+        raise SkinfreeError(f"cannot read {label}: {e.strerror or e}") from None
 
 
 def read_json(path: str | os.PathLike) -> Any:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from skinfree.errors import SkinfreeError
+from skinfree.io import read_bytes
 
 # (module, name) pairs that rebuild numpy arrays, scalars and dtypes (numpy 1 and numpy 2 spellings).
 _NUMPY = {
@@ -136,12 +137,7 @@ def load_pickle(path: str | os.PathLike, *, allow_foreign: bool = False) -> Any:
             nothing in the file has been called by then.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise SkinfreeError(f"{path} does not exist") from None
-    except OSError as e:
-        raise SkinfreeError(f"cannot read {path}: {e.strerror or e}") from None
+    data = read_bytes(path)
     try:
         obj = _RestrictedUnpickler(io.BytesIO(data), allow_foreign).load()
     except _Refused as e:

@@ -130,6 +130,33 @@ def shapes_vary(clips: list[PreparedClip]) -> bool:
 
 
 # --------------------------------------------------------------------------------------------- networks
+@dataclass
+class RegressorConfig:
+    """Network and Adam settings shared by the pose regressors (``lbs``, ``mlp3d``, ``gcn3d``).
+
+    Attributes:
+        hidden, layers: network width and depth (each regressor's config says of what).
+        steps, batch_size, lr, weight_decay: Adam settings (warm-up + cosine decay, :func:`train_adam`).
+        use_shape: feed the body shape to the network; None = only if the training clips hold several shapes.
+        seed: initialisation and batch order.
+    """
+
+    _label: ClassVar[str] = "regressor config"  # names the config in validate's message
+    hidden: int = 256
+    layers: int = 2
+    steps: int = 1000
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    use_shape: bool | None = None
+    seed: int = 0
+
+    def validate(self) -> None:
+        """Raise :class:`SkinfreeError` for settings no network can be trained with."""
+        if self.hidden < 1 or self.layers < 0 or self.steps < 0 or self.batch_size < 1 or self.lr <= 0:
+            raise SkinfreeError(f"{self._label}: hidden, batch_size >= 1, layers, steps >= 0 and lr > 0 are required")
+
+
 class MLP(nn.Module):
     """Plain MLP ``in -> hidden x layers -> out`` with SiLU; the last layer starts at zero (predicts 0)."""
 

@@ -18,58 +18,38 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
 from torch import nn
 
-from skinfree.baselines.common import (MLP, PreparedClip, Standardizer, TorchBaseline, check_motion, dataset_body,
-                                       shapes_vary, template_buffers, template_from_buffers, template_meta,
-                                       template_shape, train_adam)
+from skinfree.baselines.common import (MLP, PreparedClip, RegressorConfig, Standardizer, TorchBaseline, check_motion,
+                                       dataset_body, shapes_vary, template_buffers, template_from_buffers,
+                                       template_meta, template_shape, train_adam)
 from skinfree.baselines.store import clear_train_state
 from skinfree.body import get_body
-from skinfree.body.skinning import (
-    blend_transforms,
-    garment_bones,
-    inverse_lbs,
-    lbs,
-    nearest_skinning_weights,
-    pose_features,
-    skinning_transforms,
-)
+from skinfree.body.skinning import (blend_transforms, garment_bones, inverse_lbs, lbs, nearest_skinning_weights,
+                                    pose_features, skinning_transforms)
 from skinfree.data.dataset import GarmentDataset
-from skinfree.errors import SkinfreeError
 from skinfree.garments.fitting import CanonicalBody
 
 
 @dataclass
-class LBSConfig:
+class LBSConfig(RegressorConfig):
     """Settings of the LBS + displacement baseline (defaults train in well under a minute on 2 CPU cores).
 
     Attributes:
         displacement: learn the canonical displacement regressor (False: plain LBS of the template).
-        hidden, layers: MLP width and number of hidden layers.
-        steps, batch_size, lr, weight_decay: Adam settings (warm-up + cosine decay).
         loss_space: ``"posed"`` (world-space vertex error after skinning) or ``"canonical"``.
-        use_shape: feed the body shape to the MLP; None = only if the training clips hold several shapes.
-        seed: initialisation and batch order.
+        The network and Adam settings are :class:`RegressorConfig`'s (``hidden``, ``layers``: the MLP's width
+        and number of hidden layers), with 1500 steps.
     """
 
-    displacement: bool = True
-    hidden: int = 256
-    layers: int = 2
+    _label: ClassVar[str] = "lbs config"
     steps: int = 1500
-    batch_size: int = 32
-    lr: float = 1e-3
-    weight_decay: float = 0.0
+    displacement: bool = True
     loss_space: Literal["posed", "canonical"] = "canonical"
-    use_shape: bool | None = None
-    seed: int = 0
-
-    def validate(self) -> None:
-        if self.hidden < 1 or self.layers < 0 or self.steps < 0 or self.batch_size < 1 or self.lr <= 0:
-            raise SkinfreeError("lbs config: hidden, batch_size >= 1, layers, steps >= 0 and lr > 0 are required")
 
 
 class PoseRegressor(nn.Module):

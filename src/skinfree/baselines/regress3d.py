@@ -20,14 +20,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
 from torch import nn
 
-from skinfree.baselines.common import (MLP, PreparedClip, Standardizer, TorchBaseline, check_motion, dataset_body,
-                                       shapes_vary, template_buffers, template_from_buffers, template_meta,
-                                       template_shape, train_adam)
+from skinfree.baselines.common import (MLP, PreparedClip, RegressorConfig, Standardizer, TorchBaseline, check_motion,
+                                       dataset_body, shapes_vary, template_buffers, template_from_buffers,
+                                       template_meta, template_shape, train_adam)
 from skinfree.baselines.lbs import motion_features
 from skinfree.baselines.store import clear_train_state
 from skinfree.body import get_body
@@ -41,7 +42,7 @@ from skinfree.geometry.mesh import mesh_edges, vertex_normals
 
 
 @dataclass
-class Regress3DConfig:
+class Regress3DConfig(RegressorConfig):
     """Settings shared by ``mlp3d`` and ``gcn3d`` (defaults train in about a minute on 2 CPU cores).
 
     Attributes:
@@ -55,12 +56,10 @@ class Regress3DConfig:
         normal_fusion_steps: Adam steps fusing the predicted normals into the positions (0: none).
         fusion_lr, fusion_edge_weight, fusion_reg_weight: that optimisation's step size and weights
             (the paper's lambda_e and lambda_rv).
-        steps, batch_size, lr, weight_decay, seed: training.
-        use_shape: feed the body shape; None = only if the training clips hold several shapes.
+        The training settings (steps, batch_size, lr, weight_decay, use_shape, seed) are :class:`RegressorConfig`'s.
     """
 
-    hidden: int = 256
-    layers: int = 2
+    _label: ClassVar[str] = "3D regressor config"
     pose_code: int = 32
     body_features: bool = True
     anchors: int = 8
@@ -70,16 +69,9 @@ class Regress3DConfig:
     fusion_lr: float = 1e-3
     fusion_edge_weight: float = 100.0
     fusion_reg_weight: float = 0.02
-    steps: int = 1000
-    batch_size: int = 32
-    lr: float = 1e-3
-    weight_decay: float = 0.0
-    use_shape: bool | None = None
-    seed: int = 0
 
     def validate(self) -> None:
-        if self.hidden < 1 or self.layers < 0 or self.steps < 0 or self.batch_size < 1 or self.lr <= 0:
-            raise SkinfreeError("3D regressor config: hidden, batch_size >= 1, layers, steps >= 0, lr > 0 required")
+        super().validate()
         if self.normal_weight < 0 or self.normal_fusion_steps < 0:
             raise SkinfreeError("3D regressor config: normal_weight and normal_fusion_steps must be >= 0")
 

@@ -7,10 +7,11 @@ import argparse
 from skinfree.errors import SkinfreeError
 
 
-def add_threads_argument(parser: argparse.ArgumentParser) -> None:
-    """The ``--threads`` option every long-running command takes."""
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--threads`` and ``--quiet`` (no progress bars): the options every long-running command takes."""
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: the cores not already busy, from the load average)")
+    parser.add_argument("--quiet", action="store_true")
 
 
 def fusion_settings(settings: list[str] | None) -> list[str]:

@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from skinfree.pipeline.benchmark import METHODS
-from skinfree.cli.common import add_threads_argument, fusion_settings
+from skinfree.cli.common import add_run_arguments, fusion_settings
 from skinfree.threads import set_threads
 from skinfree.viz.viewer import DEFAULT_HOST, DEFAULT_PORT
 
@@ -48,8 +48,7 @@ def _register_evaluate(sub: argparse._SubParsersAction) -> None:
                                      "(default fast: the linear fusion; full: the paper's Adam stages)")
     e.add_argument("--set", action="append", metavar="fusion.KEY=VALUE",
                    help="fusion setting override for the training runs, e.g. fusion.lambda_c=50 (repeatable)")
-    add_threads_argument(e)
-    e.add_argument("--quiet", action="store_true")
+    add_run_arguments(e)
     e.set_defaults(func=_cmd_evaluate)
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
-from skinfree.cli.common import add_threads_argument, fusion_settings
+from skinfree.cli.common import add_run_arguments, fusion_settings
 from skinfree.threads import set_threads
 
 
@@ -122,9 +122,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--preset", default="demo", help="dataset preset (tiny for a quick check)")
     d.add_argument("--train-minutes", type=float, default=3.5, help="time budget per network")
     d.add_argument("--jobs", type=int, default=2, help="parallel simulation processes")
-    add_threads_argument(d)
-    d.add_argument("--quiet", action="store_true")
+    add_run_arguments(d)
     d.set_defaults(func=_cmd_demo)
+
     r = sub.add_parser("render", help="write the position/normal images of one frame as PNGs + a contact sheet")
     r.add_argument("dataset", type=Path)
     r.add_argument("--clip", required=True, help="clip id (see `skinfree data info`)")
@@ -160,8 +160,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", metavar="fusion.KEY=VALUE",
                    help="fusion setting override, e.g. fusion.lambda_e=50 (repeatable)")
     p.add_argument("--no-obj", action="store_true", help="write only the sequence .npz")
-    add_threads_argument(p)
-    p.add_argument("--quiet", action="store_true")
+    add_run_arguments(p)
     p.set_defaults(func=_cmd_predict)
 
     e = sub.add_parser("export", help="export a sequence .npz as obj|ply (per frame), glb (animated), mp4|gif")

@@ -123,22 +123,12 @@ def skin_template(
         return lbs(torch.from_numpy(tv), torch.from_numpy(w), t).numpy()
 
 
-def skinning_residual(
-    template_vertices: np.ndarray,
-    gt: np.ndarray,
-    body_rest_vertices: np.ndarray,
-    skinning_weights: np.ndarray | torch.Tensor,
-    rest_transforms: np.ndarray | torch.Tensor,
-    posed_transforms: np.ndarray | torch.Tensor,
-) -> np.ndarray:
-    """(T, N) distance in metres from the skinned template (:func:`skin_template`) to ``gt`` (T, N, 3) metres,
-    per frame and vertex; the other arguments as in :func:`skin_template`."""
-    gt = np.asarray(gt, np.float64)
-    n = np.asarray(template_vertices).shape[0]
-    if gt.ndim != 3 or gt.shape[1:] != (n, 3) or gt.shape[0] != np.asarray(posed_transforms).shape[0]:
-        raise SkinfreeError(f"ground truth must be (T, {n}, 3) with one frame per posed transform, got {gt.shape}")
-    skinned = skin_template(template_vertices, body_rest_vertices, skinning_weights, rest_transforms,
-                            posed_transforms)
+def skinning_residual(skinned: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(T, N) distance in metres from the skinned template ``skinned`` (T, N, 3) metres (:func:`skin_template`)
+    to ``gt`` (T, N, 3) metres, per frame and vertex."""
+    skinned, gt = np.asarray(skinned), np.asarray(gt, np.float64)
+    if gt.shape != skinned.shape:
+        raise SkinfreeError(f"ground truth must be {skinned.shape} like the skinned template, got {gt.shape}")
     return np.linalg.norm(skinned - gt, axis=-1)
 
 
@@ -237,8 +227,9 @@ def compute_realism(
                              c.body_shape).bone_transforms
         gt = c.garment_vertices[idx]
         sampled += len(idx)
-        residuals.append(skinning_residual(canon.template_vertices(c.body_shape), gt, rest.vertices[0].numpy(),
-                                           weights, rest.bone_transforms[0], posed).ravel())
+        skinned = skin_template(canon.template_vertices(c.body_shape), rest.vertices[0].numpy(), weights,
+                                rest.bone_transforms[0], posed)
+        residuals.append(skinning_residual(skinned, gt).ravel())
         angles.append(wrinkle_angles(gt, tpl.faces).ravel())
         if "inside_fraction" in c.quality:
             inside.append(np.asarray(c.quality["inside_fraction"], np.float64))

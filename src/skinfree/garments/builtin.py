@@ -353,12 +353,8 @@ def dress(body: BodyModel, shape: np.ndarray | None = None, *, length: float = 0
     return _flared_tube(body, shape, name, "dress", top, -0.02, top - length, flare, n_around, ring_spacing)
 
 
-BUILTIN: dict[str, Callable[..., GarmentTemplate]] = {
-    "tshirt": tshirt,
-    "pants": pants,
-    "skirt": skirt,
-    "dress": dress,
-}
+# a built-in garment goes by its builder's name, which is also the name of the template it builds
+BUILTIN: dict[str, Callable[..., GarmentTemplate]] = {f.__name__: f for f in (tshirt, pants, skirt, dress)}
 
 
 def builtin_names() -> list[str]:

@@ -48,6 +48,16 @@ def _init_warp() -> None:
 _SKIP, _NO_SIGN, _WINDING, _NORMAL = 0, 1, 2, 3
 
 
+@wp.func
+def _closest_point(mid: wp.uint64, p: wp.vec3, max_dist: float, act: int):
+    """The closest-point query of action ``act``; only the signed ones pay for a sign."""
+    if act == _WINDING:
+        return wp.mesh_query_point_sign_winding_number(mid, p, max_dist)
+    if act == _NORMAL:
+        return wp.mesh_query_point_sign_normal(mid, p, max_dist)
+    return wp.mesh_query_point_no_sign(mid, p, max_dist)
+
+
 @wp.kernel
 def _query_kernel(
     mesh_ids: wp.array(dtype=wp.uint64),
@@ -64,35 +74,11 @@ def _query_kernel(
         return
     mid = mesh_ids[b]
     p = points[b, i]
-    s = float(0.0)  # 0: keep the cached sign
-    found = bool(False)
-    face = int(0)
-    u = float(0.0)
-    v = float(0.0)
-    if act == 2:
-        q = wp.mesh_query_point_sign_winding_number(mid, p, max_dist)
-        found = q.result
-        face = q.face
-        u = q.u
-        v = q.v
-        s = q.sign
-    elif act == 3:
-        q = wp.mesh_query_point_sign_normal(mid, p, max_dist)
-        found = q.result
-        face = q.face
-        u = q.u
-        v = q.v
-        s = q.sign
-    else:
-        q = wp.mesh_query_point_no_sign(mid, p, max_dist)
-        found = q.result
-        face = q.face
-        u = q.u
-        v = q.v
-    if found:
-        closest[b, i] = wp.mesh_eval_position(mid, face, u, v)
-        normals[b, i] = wp.mesh_eval_face_normal(mid, face)
-        sign[b, i] = s
+    q = _closest_point(mid, p, max_dist, act)
+    if q.result:
+        closest[b, i] = wp.mesh_eval_position(mid, q.face, q.u, q.v)
+        normals[b, i] = wp.mesh_eval_face_normal(mid, q.face)
+        sign[b, i] = q.sign  # 0 from the unsigned query: keep the cached sign
     else:
         # farther than max_dist from every face: call it outside, at max_dist
         closest[b, i] = p - wp.vec3(max_dist, 0.0, 0.0)

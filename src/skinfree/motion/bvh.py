@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
+from skinfree.io import read_text
 from skinfree.motion.retarget import SourceMotion
 
 _CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -273,12 +274,7 @@ def read_bvh(path: str | os.PathLike) -> BvhMotion:
     does not match the frame lines, or a non-finite channel value.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except FileNotFoundError:
-        raise SkinfreeError(f"{path} does not exist") from None
-    except OSError as e:
-        raise SkinfreeError(f"cannot read {path}: {e.strerror or e}") from None
+    text = read_text(path, encoding="utf-8", errors="replace")
     return parse_bvh_text(text, name=path.stem, where=str(path))
 
 

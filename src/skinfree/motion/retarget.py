@@ -23,6 +23,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from skinfree.errors import SkinfreeError
+from skinfree.io import read_text
 from skinfree.motion.clip import MotionClip
 
 #: anny bones a map must drive; a map/file that cannot drive one of them is refused.
@@ -231,12 +232,7 @@ def load_joint_map(path_or_name: str | os.PathLike) -> JointMap:
         text = resources.files(_MAPS_PACKAGE).joinpath(f"{path_or_name}.yaml").read_text()
         name = str(path_or_name)
     else:
-        try:
-            text = p.read_text()
-        except FileNotFoundError:
-            raise SkinfreeError(f"joint map {p} does not exist") from None
-        except OSError as e:
-            raise SkinfreeError(f"cannot read joint map {p}: {e.strerror or e}") from None
+        text = read_text(p, "joint map")
         name = str(p)
     try:
         doc = yaml.safe_load(text)
