@@ -40,8 +40,8 @@ def main() -> None:
         print(f"{name} 1024^2 matmul: {2 * 1024 ** 3 * rate(lambda: x @ x, a.seconds / 2) / 1e9:.0f} GFLOP/s")
     cfg = make_train_config("cpu", ["model.base=template", "model.base_anchor=false", "model.base_kernel=0"])
     torch.manual_seed(0)
-    net = TransferNet(cfg.model, load_pretrained=False).eval()
-    s, b = cfg.model.image_size, 32  # 16 frames x 2 views
+    net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False).eval()
+    s, b = cfg.render.image_size, 32  # 16 frames x 2 views
     tpl = torch.rand(1, 3, s, s)
     with torch.no_grad():
         tok = net.encode_garment(tpl).expand(b, -1, -1).contiguous()

@@ -39,7 +39,7 @@ def flops(fn) -> float:
 
 
 def batch(cfg, n: int, views: int = 2) -> dict:
-    s = cfg.model.image_size
+    s = cfg.render.image_size
     g = torch.Generator().manual_seed(0)
     t = torch.rand(1, views, 3, s, s, generator=g).expand(n, -1, -1, -1, -1).contiguous()
     return {"template": ["shirt"] * n, "template_pos": t, "body_pos": torch.rand(n, views, 3, s, s, generator=g),
@@ -51,8 +51,8 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
     cfg = make_train_config(name)
     bs = batch_size or cfg.batch_size
     torch.manual_seed(0)
-    net = TransferNet(cfg.model, load_pretrained=False)
-    s = cfg.model.image_size
+    net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False)
+    s = cfg.render.image_size
     one = torch.rand(1, 3, s, s)
     tok = net.encode_garment(one).detach()
     f_enc = flops(lambda: net.encode_garment(one))
@@ -82,7 +82,7 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
     dt = (time.perf_counter() - t0) / steps
     train_sps = bs / dt
     # inference: both networks through the TransferPredictor (template tokens cached per garment)
-    nets = {"pos": net.eval(), "nrm": TransferNet(cfg.model, load_pretrained=False).eval()}
+    nets = {"pos": net.eval(), "nrm": TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False).eval()}
     pr = TransferPredictor(nets, cfg)
     tmpl = {m: torch.rand(2, 3, s, s) for m in nets}
     body = {m: torch.rand(frames, 2, 3, s, s) for m in nets}

@@ -38,8 +38,8 @@ def _predictor(a, ds):
     from skinfree.train.config import make_train_config
 
     cfg = make_train_config(a.config, [])
-    size = a.image_size or cfg.model.image_size
-    cfg.model.image_size = size
+    size = a.image_size or cfg.render.image_size
+    cfg.render.image_size = size
     cache = RenderCache(ds, size)
     if not ds.clip_ids(split="train"):  # templates only: any encoding costs the same
         v = np.concatenate([cache.template_vertices(g) for g in ds.template_names])
@@ -47,7 +47,7 @@ def _predictor(a, ds):
         cache._encoding = PositionEncoding(v.min(0) - pad, v.max(0) + pad)
     gp = GarmentPredictor.__new__(GarmentPredictor)
     gp.run, gp.cache, gp.fusion, gp._fusers = None, cache, fusion, {}
-    nets = {m: TransferNet(cfg.model, load_pretrained=False) for m in ("pos", "nrm")}
+    nets = {m: TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False) for m in ("pos", "nrm")}
     for modality, net in nets.items():
         if net.ridge is not None:
             # untrained: a ridge base fitted to noise over every pixel costs at least what a real one does

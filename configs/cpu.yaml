@@ -6,8 +6,9 @@
 # image (model.base: ridge) instead of the template image; for positions the ridge fits the residual over a
 # pixel-aligned anchor, the posed body's pixel plus its mean offset (model.base_anchor), and the map from the
 # body image is a kernel ridge, linear plus Gaussian (model.base_kernel).
+render:
+  image_size: 64              # the networks' images, front and back (render.fov_deg, render.margin: the framing)
 model:
-  image_size: 64
   encoder:
     arch: vit
     timm_name: vit_tiny_patch16_224

@@ -2,8 +2,9 @@
 # pretrained weights are given, K=4 refinement blocks) in bf16, with the ridge base, sized so that both
 # networks of one garment train within benchmarks/gpu_check.sh's 10 minutes on one H100 (4 min each).
 # Pretrained DINO weights: set model.encoder.weights to a local file; without one the whole encoder trains.
-model:
+render:
   image_size: 256
+model:
   encoder:
     arch: vit
     timm_name: vit_small_patch16_224

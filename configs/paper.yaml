@@ -3,8 +3,9 @@
 # Meant for GPUs (about 31 GFLOP per view forward; on a 2-core CPU a training step takes seconds).
 # Pretrained DINO weights: set model.encoder.weights to a local dino_deitsmall16_pretrain.pth
 # (DINO's layout) or a timm vit_small_patch16_224.dino file; without one it starts from random init.
-model:
+render:
   image_size: 256
+model:
   encoder:
     arch: vit                 # resnet50 for the paper's encoder ablation
     timm_name: vit_small_patch16_224

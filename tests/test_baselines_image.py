@@ -120,7 +120,7 @@ def test_uv_raster_reads_back_a_mesh(tiny_dataset):
     assert float(d.max()) < 0.01
 
 
-_TINY_TRAIN = ["iterations=2", "batch_size=2", f"model.image_size={RES}", "data.val_split=null",
+_TINY_TRAIN = ["iterations=2", "batch_size=2", f"render.image_size={RES}", "data.val_split=null",
                "data.train_max_frames=4", "ckpt_every=1", "val_every=1"]
 
 
@@ -170,8 +170,8 @@ def test_network_ablation_configs_build():
     assert cfgs["template_base"].model.base == "template" and not cfgs["template_base"].model.base_anchor
     for cfg in cfgs.values():
         torch.manual_seed(0)
-        net = TransferNet(cfg.model, load_pretrained=False).eval()
-        s = cfg.model.image_size
+        net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False).eval()
+        s = cfg.render.image_size
         x = torch.rand(2, 3, s, s)
         with torch.no_grad():
             y = net(x, torch.rand(2, 3, s, s), base=torch.rand(2, 3, s, s) if net.ridge is not None else None)

@@ -97,12 +97,13 @@ def test_evaluate_merges_one_folder_per_garment(tmp_path):
 
 
 def test_training_data_restricted_to_garments(tiny_dataset_dir):
+    from skinfree.render.config import RenderConfig
     from skinfree.train.data import build_frame_datasets
 
-    train, val = build_frame_datasets(tiny_dataset_dir, 32, "test", ["tshirt"])
+    train, val = build_frame_datasets(tiny_dataset_dir, RenderConfig(image_size=32), "test", ["tshirt"])
     assert len(train) == 16 and len(val) == 16
     with pytest.raises(SkinfreeError, match="data.templates names"):
-        build_frame_datasets(tiny_dataset_dir, 32, "test", ["dress"])
+        build_frame_datasets(tiny_dataset_dir, RenderConfig(image_size=32), "test", ["dress"])
 
 
 def test_prediction_fingerprint_follows_model_and_fusion_settings(tmp_path, monkeypatch):

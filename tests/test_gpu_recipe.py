@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 def test_gpu_config_is_the_paper_network_in_bf16():
     cfg = make_train_config(str(REPO / "configs" / "gpu.yaml"))
-    assert cfg.precision == "bf16" and cfg.device == "cuda" and cfg.model.image_size == 256
+    assert cfg.precision == "bf16" and cfg.device == "cuda" and cfg.render.image_size == 256
     assert cfg.model.encoder.timm_name == "vit_small_patch16_224" and cfg.model.refine.num_blocks == 4
     assert cfg.model.base == "ridge" and 2 * cfg.max_minutes <= 10
 
@@ -24,7 +24,7 @@ def test_gpu_config_is_the_paper_network_in_bf16():
 def test_gpu_check_script_runs_at_tiny_scale_on_the_cpu(tmp_path, tiny_dataset_dir):
     data = tmp_path / "data"
     shutil.copytree(tiny_dataset_dir, data, ignore=shutil.ignore_patterns("render_cache"))
-    small = ["device=cpu", "iterations=2", "model.image_size=32", "model.encoder.depth=1",
+    small = ["device=cpu", "iterations=2", "render.image_size=32", "model.encoder.depth=1",
              "model.refine.num_blocks=1", "model.decoder.channels=32", "batch_size=2", "val_every=2",
              "data.val_max_frames=2", "threads=1"]
     env = {**os.environ, "DATA": str(data), "OUT": str(tmp_path / "out"),

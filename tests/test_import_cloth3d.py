@@ -48,7 +48,7 @@ def test_cloth3d_imports_and_trains(tmp_path, cloth3d, capsys):
     assert np.abs(c.garment_vertices.mean(1)[:, :2] - bv.mean(1)[:, :2]).max() < 0.05
     assert c.quality["max_stretch"].max() < 1.6
     run = tmp_path / "run"
-    sets = ["model.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=1", "model.encoder.embed_dim=32",
+    sets = ["render.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=1", "model.encoder.embed_dim=32",
             "model.encoder.num_heads=2", "model.refine.num_blocks=1", "model.refine.num_heads=2",
             "model.decoder.channels=16", "model.decoder.min_channels=8", "model.decoder.groups=4",
             "model.decoder.res_blocks=1", "batch_size=2", "iterations=1", "data.val_split=null",

@@ -18,7 +18,7 @@ from skinfree.errors import SkinfreeError
 
 torch.set_num_threads(1)
 
-TINY = ["model.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2", "model.encoder.embed_dim=32",
+TINY = ["render.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2", "model.encoder.embed_dim=32",
         "model.encoder.num_heads=2", "model.refine.num_blocks=1", "model.refine.num_heads=2",
         "model.decoder.channels=16", "model.decoder.min_channels=8", "model.decoder.groups=4",
         "model.decoder.res_blocks=1", "batch_size=2", "optim.warmup_steps=1", "log_every=1", "iterations=2",

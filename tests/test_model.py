@@ -19,7 +19,7 @@ def tiny_cfg(**kw) -> ModelConfig:
     enc = dict(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, embed_dim=64, num_heads=2,
                trainable_blocks=2)
     enc.update(kw.pop("encoder", {}))
-    return ModelConfig(image_size=kw.pop("image_size", 32), encoder=EncoderConfig(**enc),
+    return ModelConfig(encoder=EncoderConfig(**enc),
                        refine=RefineConfig(num_blocks=2, num_heads=2, **kw.pop("refine", {})),
                        decoder=DecoderConfig(channels=32, res_blocks=1, min_channels=16), **kw)
 
@@ -39,7 +39,7 @@ def test_output_shapes(variant):
         cfg = tiny_cfg(separate_body_encoder=True)
     else:
         cfg = tiny_cfg()
-    net = TransferNet(cfg)
+    net = TransferNet(cfg, 32)
     t, b = images(3), images(3, seed=1)
     tok = net.encode_garment(t)
     grid = 32 // (16 if variant == "resnet50" else 8)
@@ -56,7 +56,7 @@ def test_output_shapes(variant):
 def test_body_conditions_output():
     torch.manual_seed(0)
     for body_attention in (True, False):
-        net = TransferNet(tiny_cfg(refine=dict(body_attention=body_attention)))
+        net = TransferNet(tiny_cfg(refine=dict(body_attention=body_attention)), 32)
         torch.nn.init.normal_(net.decoder.out.weight, std=0.1)
         t = images(2)
         a, b = net(t, images(2, seed=1)), net(t, images(2, seed=2))
@@ -64,7 +64,7 @@ def test_body_conditions_output():
 
 
 def test_wrong_resolution_is_refused():
-    net = TransferNet(tiny_cfg())
+    net = TransferNet(tiny_cfg(), 32)
     with pytest.raises(SkinfreeError, match="48x48 but this network takes 32x32"):
         net(images(1, 48), images(1, 48))
     with pytest.raises(SkinfreeError, match="must be"):
@@ -93,7 +93,7 @@ def test_masked_loss_ignores_pixels_outside_the_mask():
 
 def test_only_last_two_encoder_blocks_get_gradient():
     torch.manual_seed(0)
-    net = TransferNet(tiny_cfg())
+    net = TransferNet(tiny_cfg(), 32)
     torch.nn.init.normal_(net.decoder.out.weight, std=0.1)  # zero init would block all gradients
     net(images(2), images(2, seed=1)).square().mean().backward()
     vit = net.encoder.vit
@@ -109,10 +109,10 @@ def test_only_last_two_encoder_blocks_get_gradient():
 
 
 def test_trainable_blocks_all_and_too_many():
-    net = TransferNet(tiny_cfg(encoder=dict(trainable_blocks=-1)))
+    net = TransferNet(tiny_cfg(encoder=dict(trainable_blocks=-1)), 32)
     assert all(p.requires_grad for p in net.parameters())
     with pytest.raises(SkinfreeError, match="trainable_blocks=9 but the encoder has 4"):
-        TransferNet(tiny_cfg(encoder=dict(trainable_blocks=9)))
+        TransferNet(tiny_cfg(encoder=dict(trainable_blocks=9)), 32)
 
 
 def _enc_cfg(**kw) -> EncoderConfig:
@@ -224,7 +224,7 @@ def test_resnet_weights_in_imagenet_layout(tmp_path):
 
 def test_predictor_caches_template_features():
     torch.manual_seed(0)
-    nets = {m: TransferNet(tiny_cfg()) for m in ("pos", "nrm")}
+    nets = {m: TransferNet(tiny_cfg(), 32) for m in ("pos", "nrm")}
     for n in nets.values():
         torch.nn.init.normal_(n.decoder.out.weight, std=0.1)
     ref = copy.deepcopy(nets)
@@ -249,7 +249,7 @@ def test_predictor_caches_template_features():
 
 def test_frames_of_one_garment_share_one_template_encoding():
     torch.manual_seed(0)
-    net = TransferNet(tiny_cfg(encoder=dict(trainable_blocks=-1)))
+    net = TransferNet(tiny_cfg(encoder=dict(trainable_blocks=-1)), 32)
     torch.nn.init.normal_(net.decoder.out.weight, std=0.1)
     ta, tb = images(2, seed=1).unsqueeze(0), images(2, seed=2).unsqueeze(0)
     tmpl = torch.cat([ta, tb, ta, ta])  # (4, V=2, 3, H, W): garments a, b, a, a

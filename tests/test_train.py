@@ -17,7 +17,7 @@ from skinfree.train.synthetic import SyntheticFrames
 
 torch.set_num_threads(1)
 
-TINY = ["model.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2", "model.encoder.embed_dim=32",
+TINY = ["render.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2", "model.encoder.embed_dim=32",
         "model.encoder.num_heads=2", "model.refine.num_blocks=1", "model.refine.num_heads=2",
         "model.decoder.channels=16", "model.decoder.min_channels=8", "model.decoder.groups=4",
         "model.decoder.res_blocks=1", "batch_size=4", "optim.warmup_steps=2", "log_every=2"]
@@ -202,11 +202,11 @@ def test_sample_schedule_is_resumable_and_splits_over_ranks():
 def test_train_run_on_rendered_frames(tiny_dataset_dir, tmp_path):
     from skinfree.train import train_run
 
-    over = [o for o in TINY if not o.startswith("model.image_size")] + [
-        "model.image_size=32", "iterations=4", "val_every=4", "ckpt_every=4", "data.val_max_frames=4"]
+    over = [o for o in TINY if not o.startswith("render.image_size")] + [
+        "render.image_size=32", "iterations=4", "val_every=4", "ckpt_every=4", "data.val_max_frames=4"]
     run = train_run(tmp_path / "run", tiny_dataset_dir, None, over, resume=False, modality="both")
     models, cfg = load_run(run)
-    assert set(models) == {"pos", "nrm"} and cfg.model.image_size == 32
+    assert set(models) == {"pos", "nrm"} and cfg.render.image_size == 32
     for m in ("pos", "nrm"):
         h = load_checkpoint(run / m, with_optim=False)[2]["history"]
         assert h[-1]["frames"] == 4 and h[-1]["baseline_mae"] > 0 and h[-1]["mae"] > 0
@@ -214,8 +214,8 @@ def test_train_run_on_rendered_frames(tiny_dataset_dir, tmp_path):
     # Resuming a finished run with more iterations continues it; a wrong data resolution is refused.
     train_run(run, tiny_dataset_dir, None, ["iterations=5"], resume=True, modality="pos")
     assert load_checkpoint(run / "pos", with_optim=False)[2]["step"] == 5
-    with pytest.raises(SkinfreeError, match="model.image_size changed"):
-        train_run(run, tiny_dataset_dir, None, ["model.image_size=64"], resume=True, modality="pos")
+    with pytest.raises(SkinfreeError, match="render.image_size changed"):
+        train_run(run, tiny_dataset_dir, None, ["render.image_size=64"], resume=True, modality="pos")
 
 
 # -- the ridge base (model.base: ridge) -----------------------------------------------------------------
@@ -379,7 +379,7 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path,
     garments = ("shirt", "skirt")
     tr = SyntheticFrames(48, 16, templates=garments)
     va = SyntheticFrames(16, 16, templates=garments, seed=1)
-    net = TransferNet(cfg.model, load_pretrained=False)
+    net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False)
     fit_ridge_base(net, tr, "pos", quiet=True)
     batch = collate([va[i] for i in range(6)])
     untrained = predict_views(net, batch["template_pos"], batch["body_pos"], names=batch["template"])

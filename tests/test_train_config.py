@@ -19,7 +19,7 @@ def test_yaml_files_match_the_presets():
     assert paper == paper_config()
     assert make_train_config("paper") == paper
     # The paper's numbers (§4.1).
-    assert paper.model.image_size == 256
+    assert paper.render.image_size == 256
     assert paper.model.encoder.timm_name == "vit_small_patch16_224" and paper.model.encoder.patch_size in (None, 16)
     assert paper.model.encoder.trainable_blocks == 2
     assert paper.model.refine.num_blocks == 4 and paper.model.refine.body_attention
@@ -30,7 +30,7 @@ def test_yaml_files_match_the_presets():
 def test_paper_network_is_dino_vit_s16():
     from skinfree.model import TransferNet
 
-    net = TransferNet(paper_config().model, load_pretrained=False)
+    net = TransferNet(paper_config().model, 256, load_pretrained=False)
     vit = net.encoder.vit
     assert (vit.embed_dim, len(vit.blocks), vit.blocks[0].attn.num_heads) == (384, 12, 6)
     assert vit.patch_embed.patch_size == (16, 16) and vit.pos_embed.shape == (1, 257, 384)
@@ -62,7 +62,7 @@ def test_overrides_and_types(tmp_path):
     with pytest.raises(SkinfreeError, match="neither a file nor a preset"):
         make_train_config(tmp_path / "missing.yaml")
     with pytest.raises(SkinfreeError, match="not a multiple"):
-        make_train_config(None, ["model.image_size=36"])
+        make_train_config(None, ["render.image_size=36"])
 
 
 def test_save_and_read_round_trip(tmp_path):
@@ -145,3 +145,30 @@ def test_a_setting_that_changes_nothing_is_no_difference():
     assert config_differences(make_train_config("cpu"), make_train_config("cpu", ["model.base_kernel_rank=0"])) == [
         "model.base_kernel_rank"]
     assert config_differences(lin, make_train_config("cpu")) == ["model.base_kernel", "model.base_kernel_rank"]
+
+
+def test_the_image_size_is_a_render_setting_and_old_runs_still_read(tmp_path):
+    # it moved from model.image_size: files, overrides and runs written with the old key read the same, run
+    # identities (digests of trained baselines) keep the old layout, and giving both keys is refused
+    from skinfree.config import config_from_dict, config_to_dict
+    from skinfree.train.config import config_differences, identity_dict
+
+    new = make_train_config("cpu", ["render.image_size=32"])
+    assert new.render.image_size == 32 and not hasattr(new.model, "image_size")
+    assert make_train_config("cpu", ["model.image_size=32"]) == new
+    saved = config_to_dict(new)
+    saved["model"]["image_size"] = saved.pop("render")["image_size"]  # a config.json of before the move
+    assert config_from_dict(TrainConfig, saved) == new
+    y = tmp_path / "old.yaml"
+    y.write_text("model:\n  image_size: 32\n")
+    assert make_train_config(y) == new
+    ident = identity_dict(new)
+    assert ident["model"]["image_size"] == 32 and "render" not in ident  # framing at its default: no new keys
+    framed = identity_dict(make_train_config("cpu", ["render.image_size=32", "render.fov_deg=40"]))
+    assert framed["render"] == {"fov_deg": 40.0}
+    assert config_differences(new, make_train_config("cpu", ["render.image_size=64"])) == ["render.image_size"]
+    y.write_text("model:\n  image_size: 32\nrender:\n  image_size: 64\n")
+    with pytest.raises(SkinfreeError, match="one setting"):
+        make_train_config(y)
+    with pytest.raises(SkinfreeError, match="render.fov_deg must be in"):
+        make_train_config("cpu", ["render.fov_deg=0"])

@@ -27,7 +27,7 @@ train(cfg, SyntheticFrames(16, 16, templates=("a", "b")), SyntheticFrames(6, 16,
 def DATA():
     return SyntheticFrames(16, 16, templates=("a", "b")), SyntheticFrames(6, 16, templates=("a", "b"), seed=1)
 
-OVERRIDES = ["model.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2",
+OVERRIDES = ["render.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2",
              "model.encoder.embed_dim=32", "model.encoder.num_heads=2", "model.refine.num_blocks=1",
              "model.refine.num_heads=2", "model.decoder.channels=16", "model.decoder.min_channels=8",
              "model.decoder.groups=4", "model.decoder.res_blocks=1", "batch_size=4", "iterations=6",

@@ -7,6 +7,7 @@ name the offending key, never silently ignored.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import types
@@ -118,15 +119,54 @@ def _from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
     return obj
 
 
+def _moved(cls: Any) -> dict[str, str]:
+    """``cls.MOVED_KEYS``: old dotted key -> new dotted key of settings that moved (files written before
+    still read)."""
+    return dict(getattr(cls, "MOVED_KEYS", {}))
+
+
+def _pop_key(data: dict, key: str) -> tuple[bool, Any]:
+    *path, last = key.split(".")
+    for p in path:
+        data = data.get(p)
+        if not isinstance(data, dict):
+            return False, None
+    return (True, data.pop(last)) if last in data else (False, None)
+
+
+def move_keys(cls: Any, data: dict, where: str = "config") -> dict:
+    """A copy of nested dict ``data`` with the settings ``cls.MOVED_KEYS`` names under their new keys.
+
+    Raises:
+        SkinfreeError: ``data`` holds a setting under both its old and its new key.
+    """
+    data = copy.deepcopy(data)
+    for old, new in _moved(cls).items():
+        found, value = _pop_key(data, old)
+        if not found:
+            continue
+        *path, last = new.split(".")
+        node = data
+        for p in path:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise SkinfreeError(f"{where}: {'.'.join(path)!r} must be a section")
+        if last in node:
+            raise SkinfreeError(f"{where} gives {old} and {new}, one setting ({old} is its old name): keep {new}")
+        node[last] = value
+    return data
+
+
 def config_from_dict(cls: type[T], data: dict) -> T:
-    """Build dataclass ``cls`` from a nested dict; missing keys take their defaults.
+    """Build dataclass ``cls`` from a nested dict; missing keys take their defaults; settings that moved
+    (``cls.MOVED_KEYS``) are read from their old keys too.
 
     Raises:
         SkinfreeError: a key that ``cls`` does not have, or a value of the wrong type.
     """
     if not isinstance(data, dict):
         raise SkinfreeError(f"a {cls.__name__} config must be a mapping, got {type(data).__name__}")
-    return _from_dict(cls, data)
+    return _from_dict(cls, move_keys(cls, data))
 
 
 def config_to_dict(cfg: Any) -> dict:
@@ -156,10 +196,15 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
     return key.split("."), value
 
 
-def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
-    """Set ``a.b=value`` entries (values parsed as YAML) in nested dict ``data`` (modified in place)."""
+def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...], cls: Any = None) -> dict:
+    """Set ``a.b=value`` entries (values parsed as YAML) in nested dict ``data`` (modified in place); with
+    ``cls``, a key that moved (``cls.MOVED_KEYS``) sets its new key."""
+    moved = _moved(cls)
     for text in overrides:
         parts, value = _parse_override(text)
+        key = ".".join(parts)
+        if key in moved:
+            parts = moved[key].split(".")
         node = data
         for p in parts[:-1]:
             nxt = node.get(p)
@@ -186,8 +231,8 @@ def load_config(cls: type[T], yaml_path: str | os.PathLike | None = None,
     """
     data = config_to_dict(cls())
     if yaml_path is not None:
-        _merge(data, read_yaml_mapping(yaml_path), cls, "")
-    apply_overrides(data, list(overrides))
+        _merge(data, move_keys(cls, read_yaml_mapping(yaml_path), f"config file {yaml_path}"), cls, "")
+    apply_overrides(data, list(overrides), cls)
     return config_from_dict(cls, data)
 
 
@@ -243,6 +288,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "load_config",
+    "move_keys",
     "read_config",
     "read_yaml_mapping",
     "save_config",

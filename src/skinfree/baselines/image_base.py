@@ -41,7 +41,6 @@ from skinfree.fusion.fuse import DEFAULT_PRESET, Fuser, FusionConfig
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_write_text
 from skinfree.model.network import predict_views
-from skinfree.render.cameras import FOV_DEG, MARGIN
 from skinfree.render.encoding import PositionEncoding, decode_normals, encode_normals
 from skinfree.render.image_dataset import ClipFrames, RenderCache
 from skinfree.train.checkpoint import has_checkpoint, load_run
@@ -61,7 +60,7 @@ class ImageVariantConfig:
 
     Attributes:
         train_config: TrainConfig YAML file or preset name (``cpu``, ``paper``); None: the CPU default.
-        train_overrides: ``key=value`` overrides of it (e.g. ``iterations=500``, ``model.image_size=128``).
+        train_overrides: ``key=value`` overrides of it (e.g. ``iterations=500``, ``render.image_size=128``).
         fusion_preset: fusion preset (``fast``, ``full``, ``init``, ``init+Le``, ``init+Le+Lr``), as our model's.
         init_steps, fusion_steps: override the preset's Adam steps (None: keep).
         predict_batch: frames per network / fusion batch when predicting.
@@ -169,7 +168,7 @@ class ImageBaseline(TorchBaseline):
         (out_dir / "baseline.json").unlink(missing_ok=True)
         self.config = cfg
         self.body, self.template = dataset_body(dataset), dataset.template(template)
-        self._open_cache(dataset, tcfg.model.image_size, FOV_DEG, MARGIN, None)
+        self._open_cache(dataset, tcfg.render.image_size, tcfg.render.fov_deg, tcfg.render.margin, None)
         self._prepare(dataset, template)
         self._clips = {c.clip_id: c for c in clips}
         train_ds = FrameItems(self, [c.clip_id for c in clips])
@@ -186,7 +185,7 @@ class ImageBaseline(TorchBaseline):
         atomic_write_text(stamp, digest)
         train_frames(prepare_run(run, tcfg, resume), train_ds, val_ds, run, "both", resume=resume, quiet=not progress)
         self.meta = {**template_meta(self.template), "body": self.body.name, "digest": digest,
-                     "dataset": str(dataset.root.resolve()), "image_size": tcfg.model.image_size,
+                     "dataset": str(dataset.root.resolve()), "image_size": tcfg.render.image_size,
                      "fov_deg": self.cache.fov_deg, "margin": self.cache.margin, "encoding": self.enc.to_dict(),
                      "train_clips": [c.clip_id for c in clips]}
         self.buffers = {**template_buffers(self.template), **self._extra_buffers()}

@@ -15,7 +15,7 @@ class EncoderConfig:
     Attributes:
         arch: ``"vit"`` (DINO's ViT through timm) or ``"resnet50"`` (the paper's encoder ablation).
         timm_name: timm architecture the ViT is built from (``vit_small_patch16_224`` is DINO ViT-S/16,
-            ``vit_tiny_patch16_224`` DINO ViT-Ti); the image size always comes from ``ModelConfig``.
+            ``vit_tiny_patch16_224`` DINO ViT-Ti); the image size always comes from the run's ``render.image_size``.
         patch_size, embed_dim, depth, num_heads: override the timm architecture's values (None: keep).
         weights: local file of pretrained weights (DINO's or timm's layout, .pth or .safetensors);
             None starts from random init.
@@ -80,11 +80,10 @@ class DecoderConfig:
 @dataclass
 class ModelConfig:
     """One transfer network (f_p or f_n: both share this architecture). The defaults are the paper's
-    network (256x256, DINO ViT-S/16 with its last two blocks trained, K=4); the CPU training default
+    network (DINO ViT-S/16 at 256x256 with its last two blocks trained, K=4); the CPU training default
     is :func:`cpu_model_config`.
 
     Attributes:
-        image_size: square image side in pixels; inputs of another size are refused.
         separate_body_encoder: False shares one encoder between garment and body images.
         base: what the decoder's residual is added to: ``"template"`` (the paper) or ``"ridge"``, a
             closed-form ridge map from the posed-body image to the garment image fitted on the training
@@ -106,7 +105,6 @@ class ModelConfig:
             its stored weights are (frames + pixels) x rank instead of frames x pixels.
     """
 
-    image_size: int = 256
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
@@ -120,18 +118,25 @@ class ModelConfig:
     base_kernel_width: float = 0.5
     base_kernel_rank: int = 0
 
+    def stride(self) -> int | None:
+        """Pixels per token side of the encoder (None: the timm architecture's own patch size, checked when
+        it is built)."""
+        return 16 if self.encoder.arch == "resnet50" else self.encoder.patch_size
+
+    def check_image_size(self, image_size: int) -> None:
+        """Raise :class:`SkinfreeError` unless this network can take ``image_size`` px images."""
+        if image_size <= 0:
+            raise SkinfreeError(f"render.image_size must be positive, got {image_size}")
+        stride = self.stride()
+        if stride is not None and stride > 0 and image_size % stride:
+            raise SkinfreeError(f"render.image_size {image_size} is not a multiple of the encoder stride {stride}")
+
     def validate(self) -> None:
-        """Raise :class:`SkinfreeError` for combinations no network can be built from."""
-        if self.image_size <= 0:
-            raise SkinfreeError(f"model.image_size must be positive, got {self.image_size}")
-        # With patch_size None the timm architecture's own patch size is checked when it is built.
-        stride = 16 if self.encoder.arch == "resnet50" else self.encoder.patch_size
-        if stride is not None:
-            if stride <= 0 or stride & (stride - 1):
-                raise SkinfreeError(f"model.encoder.patch_size must be a power of two, got {stride}")
-            if self.image_size % stride:
-                raise SkinfreeError(
-                    f"model.image_size {self.image_size} is not a multiple of the encoder stride {stride}")
+        """Raise :class:`SkinfreeError` for combinations no network can be built from (the image size is
+        the render config's: :meth:`check_image_size`)."""
+        stride = self.stride()
+        if stride is not None and (stride <= 0 or stride & (stride - 1)):
+            raise SkinfreeError(f"model.encoder.patch_size must be a power of two, got {stride}")
         if self.base not in ("template", "ridge"):
             raise SkinfreeError(f"model.base must be template or ridge, got {self.base!r}")
         if self.base_anchor and self.base != "ridge":
@@ -157,7 +162,6 @@ def cpu_model_config() -> ModelConfig:
     (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt), with a Gaussian kernel
     beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips)."""
     return ModelConfig(
-        image_size=64,
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),
         refine=RefineConfig(num_blocks=2, num_heads=3),
         decoder=DecoderConfig(channels=128),

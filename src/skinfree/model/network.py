@@ -25,17 +25,19 @@ class TransferNet(nn.Module):
     """One modality's transfer network.
 
     Args:
-        cfg: architecture (``cfg.image_size`` fixes the accepted image size).
+        cfg: architecture.
+        image_size: the square image side it accepts, pixels (``render.image_size`` of the run).
         load_pretrained: load ``cfg.encoder.weights`` (False when weights come from a checkpoint).
     """
 
-    def __init__(self, cfg: ModelConfig, load_pretrained: bool = True) -> None:
+    def __init__(self, cfg: ModelConfig, image_size: int, load_pretrained: bool = True) -> None:
         super().__init__()
         cfg.validate()
+        cfg.check_image_size(image_size)
         self.cfg = cfg
-        self.image_size = cfg.image_size
-        self.encoder: Encoder = build_encoder(cfg.encoder, cfg.image_size, load_pretrained)
-        self.body_encoder: Encoder | None = (build_encoder(cfg.encoder, cfg.image_size, load_pretrained)
+        self.image_size = int(image_size)
+        self.encoder: Encoder = build_encoder(cfg.encoder, self.image_size, load_pretrained)
+        self.body_encoder: Encoder | None = (build_encoder(cfg.encoder, self.image_size, load_pretrained)
                                              if cfg.separate_body_encoder else None)
         dim, grid, stride = self.encoder.dim, self.encoder.grid, self.encoder.stride
         self.grid = grid
@@ -55,7 +57,7 @@ class TransferNet(nn.Module):
             raise SkinfreeError(f"{name} images must be (N, 3, H, W), got shape {tuple(x.shape)}")
         if x.shape[-2:] != (self.image_size, self.image_size):
             raise SkinfreeError(f"{name} images are {x.shape[-2]}x{x.shape[-1]} but this network takes "
-                                f"{self.image_size}x{self.image_size} (model.image_size)")
+                                f"{self.image_size}x{self.image_size} (render.image_size)")
 
     def encode_garment(self, template: torch.Tensor) -> torch.Tensor:
         """Template images (N, 3, H, W) -> garment tokens (N, M, D). Constant per garment and view:

@@ -1,4 +1,4 @@
-"""Training configuration: the model, the data, the optimiser and the schedule, as dataclasses.
+"""Training configuration: the images, the model, the data, the optimiser and the schedule, as dataclasses.
 
 The dataclass defaults are the small CPU configuration (``configs/cpu.yaml``); ``configs/paper.yaml``
 is the paper's (256x256, DINO ViT-S/16, K=4, Adam 1e-4, 100k iterations; for GPUs).
@@ -9,11 +9,13 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 from skinfree.config import apply_overrides, config_from_dict, config_to_dict, load_config
 from skinfree.errors import SkinfreeError
 from skinfree.model.config import ModelConfig, cpu_model_config
+from skinfree.render.cameras import FOV_DEG, MARGIN
+from skinfree.render.config import RenderConfig
 
 
 @dataclass
@@ -56,6 +58,7 @@ class TrainConfig:
     """Everything a training run needs; saved as ``RUN/config.json``.
 
     Attributes:
+        render: the images (size, camera framing) the networks train and predict on.
         iterations: optimiser steps per network (f_p and f_n are trained one after the other).
         batch_size: global batch in frames (each frame holds V views); divided among processes.
         seed: seeds the initial weights and the sample order (identical across processes).
@@ -68,6 +71,7 @@ class TrainConfig:
             the shared 2-core machine one thread trained 3x faster than two.
     """
 
+    render: RenderConfig = field(default_factory=RenderConfig)
     model: ModelConfig = field(default_factory=cpu_model_config)
     data: DataConfig = field(default_factory=DataConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -82,7 +86,11 @@ class TrainConfig:
     precision: Literal["fp32", "bf16"] = "fp32"
     threads: int | None = 1
 
+    # settings that moved, old dotted key -> new: files and runs written before read as the new layout
+    MOVED_KEYS: ClassVar[dict[str, str]] = {"model.image_size": "render.image_size"}
+
     def validate(self) -> None:
+        self.model.check_image_size(self.render.image_size)
         if self.iterations < 0 or self.batch_size < 1:
             raise SkinfreeError("iterations must be >= 0 and batch_size >= 1")
         for k in ("val_every", "ckpt_every", "log_every"):
@@ -99,6 +107,7 @@ def paper_config() -> TrainConfig:
     """The paper's configuration (§4.1): 256x256 images, DINO ViT-S/16 (last two blocks trained),
     K=4 refinement blocks, Adam with learning rate 1e-4 for 100k iterations."""
     return TrainConfig(
+        render=RenderConfig(image_size=256),
         model=ModelConfig(),  # its defaults are the paper network
         data=DataConfig(val_max_frames=256, cache=False, num_workers=4),
         optim=OptimConfig(lr=1e-4, warmup_steps=0, schedule="constant", grad_clip=0.0),
@@ -131,7 +140,7 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
     path = resolve_config_path(config)
     if path is None and config is not None:  # preset without the repository's configs/ folder
         base = config_to_dict(PRESETS[str(config)]())
-        return config_from_dict(TrainConfig, apply_overrides(base, list(overrides)))
+        return config_from_dict(TrainConfig, apply_overrides(base, list(overrides), TrainConfig))
     return load_config(TrainConfig, path, overrides)
 
 
@@ -140,7 +149,8 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
 # (base_anchor_fill matters only with base_anchor, whose two earlier runs were without it.)
 ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_anchor": False,
                                  "model.base_anchor_fill": True, "model.base_kernel": 0.0,
-                                 "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0}
+                                 "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0,
+                                 "render.fov_deg": FOV_DEG, "render.margin": MARGIN}
 # Added keys that change nothing while another setting is off: left out of identities then, whatever their value
 # (a linear ridge is the same model whichever kernel rank the config carries).
 INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),
@@ -157,8 +167,14 @@ def _node(d: dict, key: str) -> tuple[dict, str]:
 
 def identity_dict(cfg: TrainConfig) -> dict:
     """``config_to_dict(cfg)`` without the :data:`ADDED_KEYS` that hold their original value or, by
-    :data:`INERT_UNLESS`, have no effect (for digests and for comparing a saved run with a config)."""
+    :data:`INERT_UNLESS`, have no effect, and with the settings of ``TrainConfig.MOVED_KEYS`` at their old
+    keys (for digests and for comparing a saved run with a config: neither changes when a setting is added
+    or moved)."""
     d = config_to_dict(cfg)
+    for old, new in TrainConfig.MOVED_KEYS.items():
+        src, src_last = _node(d, new)
+        dst, dst_last = _node(d, old)
+        dst[dst_last] = src.pop(src_last)
 
     def get(key: str):
         node, last = _node(d, key)
@@ -169,7 +185,7 @@ def identity_dict(cfg: TrainConfig) -> dict:
     for key in drop:  # after all checks: a key may be the switch of another
         node, last = _node(d, key)
         node.pop(last, None)
-    return d
+    return {k: v for k, v in d.items() if v != {}}  # a section left empty held only new or moved keys
 
 
 def config_differences(a: TrainConfig, b: TrainConfig, ignore: tuple[str, ...] = RESUMABLE_KEYS) -> list[str]:
@@ -187,4 +203,4 @@ def config_differences(a: TrainConfig, b: TrainConfig, ignore: tuple[str, ...] =
                 out.append(key)
 
     walk(identity_dict(a), identity_dict(b), "")
-    return out
+    return [TrainConfig.MOVED_KEYS.get(k, k) for k in out]  # named as the user sets them

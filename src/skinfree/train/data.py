@@ -15,6 +15,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
+from skinfree.render.config import RenderConfig
 from skinfree.render.image_dataset import FrameImageDataset
 
 META_KEYS = ("template", "clip_id", "frame")
@@ -46,7 +47,7 @@ def check_item(item: dict, modality: str, image_size: int) -> None:
             raise SkinfreeError(f"dataset item {k!r} must be a (V, C, H, W) tensor")
         if x.shape[-2:] != (image_size, image_size):
             raise SkinfreeError(f"dataset images are {x.shape[-2]}x{x.shape[-1]} but the network takes "
-                                f"{image_size}x{image_size} (model.image_size)")
+                                f"{image_size}x{image_size} (render.image_size)")
 
 
 class CachedModality(Dataset):
@@ -135,22 +136,23 @@ class SampleSchedule:
             yield self.local_batch(t, rank, world)
 
 
-def build_frame_datasets(data_dir: str | os.PathLike, image_size: int, val_split: str | None,
+def build_frame_datasets(data_dir: str | os.PathLike, render: RenderConfig, val_split: str | None,
                          templates: list[str] | None = None) -> tuple[Dataset, Dataset | None]:
-    """Training (split ``train``) and validation datasets of rendered frames from a dataset folder,
-    restricted to the garments ``templates`` (None: all)."""
+    """Training (split ``train``) and validation datasets of frames rendered as ``render`` asks from a dataset
+    folder, restricted to the garments ``templates`` (None: all)."""
+    framing = {"fov_deg": render.fov_deg, "margin": render.margin}
     ds = GarmentDataset(data_dir)
     if templates is not None:
         unknown = sorted(set(templates) - set(ds.template_names))
         if unknown or not templates:
             raise SkinfreeError(f"data.templates names {unknown or 'no garment'}; dataset {data_dir} has "
                                 f"{', '.join(ds.template_names)}")
-    train = FrameImageDataset(ds, "train", image_size, templates=templates)
+    train = FrameImageDataset(ds, "train", render.image_size, templates=templates, **framing)
     if len(train) == 0:
         raise SkinfreeError(f"dataset {data_dir} has no finished training clips")
     val = None
     if val_split:
-        val = FrameImageDataset(ds, val_split, image_size, templates=templates)
+        val = FrameImageDataset(ds, val_split, render.image_size, templates=templates, **framing)
         if len(val) == 0:
             raise SkinfreeError(f"dataset {data_dir} has no finished {val_split!r} clips to validate on "
                                 f"(set data.val_split=null to train without validation)")

@@ -17,6 +17,7 @@ from torch.utils.data import Dataset
 
 from skinfree.io import atomic_write_json, read_json
 from skinfree.render.encoding import PositionEncoding
+from skinfree.render.config import RenderConfig
 from skinfree.render.image_dataset import RenderCache
 from skinfree.train.config import TrainConfig, make_train_config
 from skinfree.train.data import build_frame_datasets, evenly_spaced
@@ -25,17 +26,18 @@ from skinfree.train.trainer import check_modality, ensure_logging, prepare_run, 
 RUN_DATA_FILE = "dataset.json"
 
 
-def record_run_dataset(run_dir: str | os.PathLike, dataset_dir: str | os.PathLike, image_size: int,
+def record_run_dataset(run_dir: str | os.PathLike, dataset_dir: str | os.PathLike, render: RenderConfig,
                        encoding: PositionEncoding | None = None) -> None:
-    """Write ``RUN/dataset.json``: the dataset, resolution, camera framing and position encoding of a run.
+    """Write ``RUN/dataset.json``: the dataset, resolution, camera framing and position encoding of a run
+    rendered as ``render`` asks.
 
     Pass the training images' ``encoding`` when clips may still be finishing: the dataset's own encoding
     follows its finished clips.
     """
-    cache = RenderCache(dataset_dir, image_size, encoding=encoding)
+    cache = RenderCache(dataset_dir, render.image_size, render.fov_deg, render.margin, encoding=encoding)
     atomic_write_json(Path(run_dir) / RUN_DATA_FILE, {
         "dataset": str(Path(dataset_dir).resolve()),
-        "image_size": int(image_size),
+        "image_size": render.image_size,
         "fov_deg": cache.fov_deg,
         "margin": cache.margin,
         "encoding": cache.encoding().to_dict(),
@@ -90,8 +92,8 @@ def train_run(run_dir: str | os.PathLike, data_dir: str | os.PathLike,
     if cfg is None and (config is not None or not resume):
         cfg = make_train_config(config, list(overrides))
     cfg = prepare_run(run, cfg, resume, overrides)
-    train_ds, val_ds = build_frame_datasets(data_dir, cfg.model.image_size, cfg.data.val_split, cfg.data.templates)
+    train_ds, val_ds = build_frame_datasets(data_dir, cfg.render, cfg.data.val_split, cfg.data.templates)
     run.mkdir(parents=True, exist_ok=True)
     if not resume or not (run / RUN_DATA_FILE).exists():
-        record_run_dataset(run, data_dir, cfg.model.image_size, encoding=train_ds.encoding())
+        record_run_dataset(run, data_dir, cfg.render, encoding=train_ds.encoding())
     return train_frames(cfg, train_ds, val_ds, run, modality=modality, resume=resume, quiet=quiet, on_step=on_step)

@@ -246,7 +246,7 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
         raise SkinfreeError(f"batch_size {cfg.batch_size} is not divisible by the {dist.world} processes")
     resuming = resume and has_checkpoint(ckdir)
     torch.manual_seed(cfg.seed * 7919 + _MODALITY_SEED[modality])
-    net = TransferNet(cfg.model, load_pretrained=not resuming).to(device)
+    net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=not resuming).to(device)
     params = [p for p in net.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.optim.lr, betas=tuple(cfg.optim.betas),
                            weight_decay=cfg.optim.weight_decay)
@@ -268,7 +268,7 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
         return state
 
     first = train_ds[0]
-    check_item(first, modality, cfg.model.image_size)
+    check_item(first, modality, cfg.render.image_size)
     if cfg.data.cache:
         train_ds = CachedModality(train_ds, modality)
         if cfg.data.num_workers > 0:
@@ -404,7 +404,7 @@ def prepare_run(run_dir: str | os.PathLike, cfg: TrainConfig | None, resume: boo
             raise SkinfreeError(f"nothing to resume in {run} (no config.json)")
         saved = read_config(TrainConfig, cfg_path)
         if cfg is None:
-            cfg = config_from_dict(TrainConfig, apply_overrides(config_to_dict(saved), list(overrides)))
+            cfg = config_from_dict(TrainConfig, apply_overrides(config_to_dict(saved), list(overrides), TrainConfig))
         diffs = config_differences(saved, cfg)
         if diffs:
             raise SkinfreeError(f"cannot resume {run} with a different config: {', '.join(diffs[:5])} changed "

@@ -1,0 +1,75 @@
+"""How far the ground truth itself is fixed by the body's motion: re-simulate stored clips.
+
+    .venv/bin/python benchmarks/bench_sim_repeatability.py --data data/bench \
+        --clips 'dress__s0__131_01_walk@4-5.967' dress__s0__dance_07_a135 [--perturb-mm 0.1] [--threads 1]
+
+Each clip of the dataset is simulated again with the dataset's settings, (a) from the same template and
+(b) from the template moved by Gaussian noise of ``--perturb-mm`` per coordinate. Printed: the vertex RMSE
+in mm of each run against the stored clip, per frame (mean, last, max, every 10th frame). Cloth is chaotic:
+how fast (b) drifts away says how much of a clip no method that sees only the body's motion can predict
+(a predictor of the mean over such runs is off by about the runs' distance / sqrt 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+import numpy as np
+import torch
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--clips", nargs="+", required=True)
+    ap.add_argument("--perturb-mm", type=float, default=0.1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args()
+
+    from skinfree.body import get_body
+    from skinfree.data.dataset import GarmentDataset
+    from skinfree.data.generate import clip_motion, collision_faces
+    from skinfree.errors import SkinfreeError
+    from skinfree.garments.fitting import refit_template
+    from skinfree.sim.cloth import SimConfig, simulate
+    from skinfree.threads import set_threads
+
+    set_threads(a.threads)
+    try:
+        ds = GarmentDataset(a.data)
+        unknown = [c for c in a.clips if c not in ds.planned_clips or not ds.clip_path(c).exists()]
+        if unknown:
+            raise SkinfreeError(f"no finished clip {', '.join(unknown)} in {a.data}")
+    except SkinfreeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    body = get_body(ds.manifest["body"])
+    cfg = SimConfig(**ds.manifest["sim"])
+    first_shape = next(iter(ds.manifest["body_shapes"]))
+    for cid in a.clips:
+        info = ds.planned_clips[cid]
+        shape = ds.body_shape(info["shape_id"])
+        motion = clip_motion(info, body)
+        posed = body.forward(torch.from_numpy(motion.poses), torch.from_numpy(motion.root_translation), shape)
+        tpl = ds.template(info["template"])
+        if info["shape_id"] != first_shape:
+            tpl = refit_template(tpl, body, shape)
+        stored = np.load(ds.clip_path(cid))["garment_vertices"].astype(np.float64)
+        rng = np.random.default_rng(a.seed)
+        for label, eps in (("same template", 0.0), (f"template moved {a.perturb_mm:g} mm", a.perturb_mm / 1000)):
+            moved = tpl.vertices + eps * rng.standard_normal(tpl.vertices.shape)
+            run = dataclasses.replace(tpl, vertices=moved.astype(np.float32))
+            res = simulate(run, posed.vertices.numpy(), body.faces.numpy(), motion.fps, cfg, name=cid,
+                           root_translation=motion.root_translation, collision_faces=collision_faces(body, cfg))
+            d = np.sqrt(((res.vertices - stored) ** 2).sum(-1).mean(-1)) * 1000
+            every = ", ".join(f"{x:.1f}" for x in d[::10])
+            print(f"{cid}, {label}: RMSE to the stored clip mm: mean {d.mean():.2f}, last {d[-1]:.2f}, "
+                  f"max {d.max():.2f}; every 10th frame {every}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
