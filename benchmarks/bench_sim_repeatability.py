@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/bench_sim_repeatability.py --data data/bench \
         --clips 'dress__s0__131_01_walk@4-5.967' dress__s0__dance_07_a135 [--perturb-mm 0.1] [--threads 1]
+    .venv/bin/python benchmarks/bench_sim_repeatability.py --data runs/demo/data [--garment tshirt] [--max-clips 2]
 
-Each clip of the dataset is simulated again with the dataset's settings, (a) from the same template and
+Each clip (without ``--clips``: the first ``--max-clips`` test clips, of ``--garment`` if given) is simulated again with the dataset's settings, (a) from the same template and
 (b) from the template moved by Gaussian noise of ``--perturb-mm`` per coordinate. Printed: the vertex RMSE
 in mm of each run against the stored clip, per frame (mean, last, max, every 10th frame). Cloth is chaotic:
 how fast (b) drifts away says how much of a clip no method that sees only the body's motion can predict
@@ -23,7 +24,9 @@ import torch
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
-    ap.add_argument("--clips", nargs="+", required=True)
+    ap.add_argument("--clips", nargs="+")
+    ap.add_argument("--garment", help="without --clips: test clips of this garment only")
+    ap.add_argument("--max-clips", type=int, default=2, help="without --clips: this many test clips")
     ap.add_argument("--perturb-mm", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
@@ -40,6 +43,10 @@ def main() -> int:
     set_threads(a.threads)
     try:
         ds = GarmentDataset(a.data)
+        if not a.clips:
+            a.clips = ds.clip_ids(split="test", template=a.garment)[: max(0, a.max_clips)]
+            if not a.clips:
+                raise SkinfreeError(f"no finished test clip{' of ' + a.garment if a.garment else ''} in {a.data}")
         unknown = [c for c in a.clips if c not in ds.planned_clips or not ds.clip_path(c).exists()]
         if unknown:
             raise SkinfreeError(f"no finished clip {', '.join(unknown)} in {a.data}")

@@ -14,8 +14,11 @@ DEMO = HERE.parent / "runs" / "demo"
 NEEDS_DEMO = {
     "bench_error_budget.py": ["--run", str(DEMO / "run")],
     "bench_fusion_modes.py": ["--run", str(DEMO / "run")],
+    "bench_kernel_cv.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--weights", "10", "30",
+                           "--widths", "0.5", "1", "--components", "32"],
     "bench_linear_bases.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],
     "bench_predict_vs_sim.py": ["--data", str(DEMO / "data"), "--run", str(DEMO / "run"), "--garment", "tshirt"],
+    "bench_sim_repeatability.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],
 }
 
 
