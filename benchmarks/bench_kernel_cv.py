@@ -23,6 +23,8 @@ import sys
 import numpy as np
 import torch
 
+from _frames import stack_frames
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -41,7 +43,6 @@ def main() -> int:
     from skinfree.errors import SkinfreeError
     from skinfree.model.config import cpu_model_config
     from skinfree.model.linear_base import RidgeBase
-    from skinfree.render.image_dataset import FrameImageDataset
     from skinfree.threads import set_threads
 
     set_threads(a.threads)
@@ -51,20 +52,11 @@ def main() -> int:
         return 2
 
     def stack(split: str) -> dict:
-        ds = FrameImageDataset(a.data, split, a.image_size, templates=[g])
-        if len(ds) == 0:
-            raise SkinfreeError(f"no {split} frames of garment {g!r} in {a.data}")
-        items = [ds[i] for i in range(len(ds))]
-        d = {k: torch.stack([it[k] for it in items]).double() for k in ("template_pos", "body_pos", "target_pos")}
-        clip = [it["clip_id"] for it in items]
-        frame = [int(it["frame"]) for it in items]
-        at = {(c, f): i for i, (c, f) in enumerate(zip(clip, frame))}
-        first = {c: min(f for cc, f in zip(clip, frame) if cc == c) for c in set(clip)}
-        d["lag"] = {L: torch.tensor([at[(c, max(f - L, first[c]))] for c, f in zip(clip, frame)])
+        d = stack_frames(a.data, split, g, a.image_size)
+        at = {(c, f): i for i, (c, f) in enumerate(zip(d["clip"], d["frame"]))}
+        first = {c: d["frame"][d["clip"] == c].min() for c in set(d["clip"])}
+        d["lag"] = {L: torch.tensor([at[(c, max(f - L, first[c]))] for c, f in zip(d["clip"], d["frame"])])
                     for L in a.history}
-        d["clip"] = np.array(clip)
-        d["mask"] = items[0]["mask"]
-        d["mm"] = float(np.asarray(ds.cache.encoding().scale).reshape(-1)[0]) * 1000
         return d
 
     try:

@@ -16,8 +16,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
 import torch
+
+from _frames import stack_frames
 
 
 def main() -> int:
@@ -31,21 +32,14 @@ def main() -> int:
 
     from skinfree.errors import SkinfreeError
     from skinfree.model.linear_base import RidgeBase, nearest_covered
-    from skinfree.render.image_dataset import FrameImageDataset
     from skinfree.threads import set_threads
 
     set_threads(a.threads)
     g = a.garment
 
     def stack(split: str) -> dict:
-        ds = FrameImageDataset(a.data, split, a.image_size, templates=[g])
-        if len(ds) == 0:
-            raise SkinfreeError(f"{a.data} has no {split} frames of garment {g!r}")
-        items = [ds[i] for i in range(0, len(ds), max(1, a.every))]
-        out = {k: torch.stack([it[k] for it in items]).double() for k in ("template_pos", "body_pos", "target_pos")}
-        out["mocap"] = torch.tensor(["@" in it["clip_id"] for it in items])
-        out["mask"] = items[0]["mask"] > 0.5
-        out["mm"] = float(np.asarray(ds.cache.encoding().scale).reshape(-1)[0]) * 1000
+        out = stack_frames(a.data, split, g, a.image_size, a.every)
+        out["mask"] = out["mask"] > 0.5
         return out
 
     try:

@@ -1,0 +1,32 @@
+"""Shared by the closed-form probes (``bench_linear_bases.py``, ``bench_kernel_cv.py``): one garment's frames of
+one split as stacked position images."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def stack_frames(data: str, split: str, garment: str, image_size: int, every: int = 1) -> dict:
+    """Every ``every``-th frame of ``split`` of ``garment``: ``template_pos``, ``body_pos``, ``target_pos``
+    (F, V, 3, H, W) float64 encoded images, ``clip`` (F,) clip ids, ``frame`` (F,) frame numbers, ``mocap``
+    (F,) bool (``@`` in the clip id), ``mask`` (V, 1, H, W) the garment's silhouette and ``mm`` the millimetres
+    per image unit.
+
+    Raises:
+        SkinfreeError: the split holds no frame of the garment.
+    """
+    from skinfree.errors import SkinfreeError
+    from skinfree.render.image_dataset import FrameImageDataset
+
+    ds = FrameImageDataset(data, split, image_size, templates=[garment])
+    if len(ds) == 0:
+        raise SkinfreeError(f"{data} has no {split} frames of garment {garment!r}")
+    items = [ds[i] for i in range(0, len(ds), max(1, every))]
+    out = {k: torch.stack([it[k] for it in items]).double() for k in ("template_pos", "body_pos", "target_pos")}
+    out["clip"] = np.array([it["clip_id"] for it in items])
+    out["frame"] = np.array([int(it["frame"]) for it in items])
+    out["mocap"] = torch.tensor(["@" in c for c in out["clip"]])
+    out["mask"] = items[0]["mask"]
+    out["mm"] = float(np.asarray(ds.cache.encoding().scale).reshape(-1)[0]) * 1000
+    return out
