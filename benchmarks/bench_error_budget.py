@@ -94,7 +94,7 @@ def main() -> int:
             gt = to_body_frame(torch.from_numpy(clip.garment_vertices[t]), root)
             bv = to_body_frame(bo.vertices[t], root)
             with torch.no_grad():
-                net = gp.predict_images(g, bo.vertices[t], root, clip.body_shape)
+                net = gp.predict_images(g, bo.vertices, bo.root_transform, clip.body_shape, torch.tensor(t))
                 bimg = gp.cache.render_body_images(bo.vertices[t], root, g, clip.body_shape)
             ex_pos, ex_nrm = oracle_images(rend, gt, tpl.faces)
             yield cid, dict(gt=gt, bv=bv, net=net, exact={"pos": ex_pos, "nrm": ex_nrm},

@@ -60,7 +60,7 @@ def main() -> int:
         root = bo.root_transform[t]
         gt = to_body_frame(torch.from_numpy(clip.garment_vertices[t]), root)
         with torch.no_grad():
-            net = gp.predict_images(g, bo.vertices[t], root, clip.body_shape)
+            net = gp.predict_images(g, bo.vertices, bo.root_transform, clip.body_shape, torch.tensor(t))
         clips.append((cid, gt, to_body_frame(bo.vertices[t], root), net))
     print(f"{g}: {tpl.num_vertices} vertices, {len(clips)} held-out clips, run {a.run}")
     print(f"{'mode':<22} {'images':<8} {'clip':<34} {'RMSE mm':>8} {'STED':>7} {'inside %':>8} {'ms/frame':>9}")

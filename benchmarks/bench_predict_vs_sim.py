@@ -30,7 +30,7 @@ def _predictor(a, ds):
     fusion = FusionConfig.preset(a.fusion)
     if a.run:
         return GarmentPredictor(a.run, a.data, fusion), f"trained run {a.run}"
-    from skinfree.model.linear_base import anchors
+    from skinfree.model.linear_base import anchors, takes_history
     from skinfree.model.network import TransferNet
     from skinfree.model.predictor import TransferPredictor
     from skinfree.render.encoding import PositionEncoding
@@ -54,14 +54,27 @@ def _predictor(a, ds):
             # (a real base reads only the body's pixels)
             net.ridge.anchor = net.ridge.anchor and anchors(modality)
             g = torch.Generator().manual_seed(0)
+            if not takes_history(modality):
+                net.ridge.history = ()
             for name in ds.template_names:
                 shape = (max(4, cfg.model.base_components + 1), 2, 3, size, size)
+                hist = (torch.rand(shape[0], len(net.ridge.history), *shape[1:], generator=g)
+                        if net.ridge.uses_history() else None)
                 net.ridge.fit(name, torch.rand(shape, generator=g), torch.rand(shape, generator=g),
-                              torch.ones(2, 1, size, size), torch.rand(shape[1:], generator=g))
+                              torch.ones(2, 1, size, size), torch.rand(shape[1:], generator=g), hist)
     gp.net = TransferPredictor(nets, cfg)
     gp.templates = ds.template_names
     base = f", ridge base ({cfg.model.base_components} components, fitted to noise)" if cfg.model.base == "ridge" else ""
     return gp, f"untrained {a.config} networks at {size} px{base}"
+
+
+def _history(gp, garment: str, img: dict) -> dict | None:
+    """The earlier frames' body images a base with ``model.base_history`` takes, within the batch ``img``."""
+    lags = gp.lags(garment)
+    if not lags:
+        return None
+    frames = torch.arange(img["body_pos"].shape[0])
+    return {"pos": torch.stack([img["body_pos"][(frames - lag).clamp(min=0)] for lag in lags], 1)}
 
 
 def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> tuple[float, float]:
@@ -74,7 +87,7 @@ def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> t
     gp.net.clear_cache()  # count the template encoding too, as prediction pays it once per garment
     with FlopCounterMode(display=False) as fc:
         gp.net.predict(garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
-                       {"pos": img["body_pos"], "nrm": img["body_nrm"]})
+                       {"pos": img["body_pos"], "nrm": img["body_nrm"]}, _history(gp, garment, img))
     gflop = fc.get_total_flops() / 1e9 / batch
     x = torch.randn(1024, 1024)
     x @ x
@@ -158,7 +171,7 @@ def main() -> int:
         img = gp.cache.render_body_images(out.vertices, out.root_transform, a.garment, shape)
         t2 = time.perf_counter()
         net = gp.net.predict(a.garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
-                             {"pos": img["body_pos"], "nrm": img["body_nrm"]})
+                             {"pos": img["body_pos"], "nrm": img["body_nrm"]}, _history(gp, a.garment, img))
         pos, nrm = enc.decode(net["pos"], dim=2), decode_normals(net["nrm"], normalize=True, dim=2)
         t3 = time.perf_counter()
         fuser(pos, nrm, to_body_frame(out.vertices, out.root_transform), body.faces)

@@ -38,6 +38,7 @@ model:
   base_kernel: 10.0           # beyond the paper: a Gaussian kernel beside the linear one (kernel ridge base)
   base_kernel_width: 0.5
   base_kernel_rank: 128
+  base_history: []            # beyond the paper: lags in frames, e.g. [3, 9], for the kernel to see the recent motion
 data:
   val_split: test
   val_max_frames: 96

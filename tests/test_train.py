@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 
+import numpy as np
 import pytest
 import torch
 
@@ -401,3 +402,73 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path,
     assert torch.allclose(out, direct, atol=1e-5)
     with pytest.raises(SkinfreeError, match="base"):
         tiny("model.base=pca")
+
+
+def test_kernel_base_with_history_tells_a_swing_from_a_pose():
+    # the garment lags behind the body: at one pose it hangs differently while the body moves up or down
+    from skinfree.model.linear_base import RidgeBase
+
+    g = torch.Generator().manual_seed(0)
+    t, shape = 200, (2, 3, 8, 8)
+    phase = torch.cumsum(0.05 + 0.1 * torch.rand(t, generator=g), 0)
+    pose = torch.sin(phase)
+    lift = torch.randn(1, 96, generator=g)
+    body = torch.zeros(t, *shape)
+    body[..., 2:6, 2:6] = (0.5 + 0.1 * pose[:, None] @ lift).view(t, 2, 3, 4, 4)
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    swing = torch.randn(1, *shape, generator=g) * 0.05
+    vel = pose - pose[(torch.arange(t) - 2).clamp(min=0)]
+    target = (0.4 + 0.1 * pose.view(t, 1, 1, 1, 1) + swing * torch.tanh(10 * vel).view(t, 1, 1, 1, 1)) * mask
+    history = body[(torch.arange(t) - 2).clamp(min=0)][:, None]  # (T, 1, V, 3, H, W): 2 frames before
+    now, hist = RidgeBase(3, 1e-3, kernel=3.0), RidgeBase(3, 1e-3, kernel=3.0, history=(2,))
+    now.fit("shirt", body[:150], target[:150], mask)
+    hist.fit("shirt", body[:150], target[:150], mask, history=history[:150])
+    on = mask.expand_as(body[0]) > 0
+    e_now = float((now(["shirt"] * 50, body[150:]) - target[150:]).abs()[:, on].mean())
+    e_hist = float((hist(["shirt"] * 50, body[150:], history[150:]) - target[150:]).abs()[:, on].mean())
+    assert e_hist < 0.5 * e_now
+    assert hist.lags("shirt") == (2,) and now.lags("shirt") == () and hist.shirt__kernel_points.shape == (150, 6)
+    with pytest.raises(SkinfreeError, match="2 frames before each frame"):
+        hist(["shirt"], body[:1])
+    with pytest.raises(SkinfreeError, match="must be"):
+        hist(["shirt"], body[:1], history[:1, :, :1])
+    with pytest.raises(SkinfreeError, match="2 frames before each frame"):
+        RidgeBase(3, 1e-3, kernel=3.0, history=(2,)).fit("shirt", body[:150], target[:150], mask)
+    state = hist.state_dict()
+    again = RidgeBase(3, 1e-3, kernel=3.0)  # the lags come with the weights
+    again.prepare(state, "")
+    again.load_state_dict(state)
+    torch.testing.assert_close(again(["shirt"] * 50, body[150:], history[150:]),
+                               hist(["shirt"] * 50, body[150:], history[150:]))
+    assert RidgeBase(3, 1e-3, history=(2,)).uses_history() is False  # no kernel: nothing looks back
+    for bad, why in ((["model.base_kernel=0", "model.base_history=[3]"], "needs model.base_kernel"),
+                     (["model.base_kernel=1", "model.base_history=[0]"], "distinct lags >= 1"),
+                     (["model.base_kernel=1", "model.base_history=[3, 3]"], "distinct lags >= 1")):
+        with pytest.raises(SkinfreeError, match=why):
+            tiny("model.base=ridge", *bad)
+
+
+def test_a_run_with_history_predicts_clips_the_same_in_any_batch_size(tiny_dataset_dir, tmp_path):
+    from skinfree.data.dataset import GarmentDataset
+    from skinfree.fusion.predict import GarmentPredictor
+    from skinfree.render.image_dataset import FrameImageDataset
+    from skinfree.train import train_run
+
+    ds = FrameImageDataset(tiny_dataset_dir, "train", 16, history=(1, 3))
+    item, first = ds[5], ds.index[5]
+    assert item["body_pos_history"].shape == (2, *item["body_pos"].shape)
+    cid, k = first
+    torch.testing.assert_close(item["body_pos_history"][1], ds.frame(cid, k - 3)["body_pos"])
+    torch.testing.assert_close(ds.frame(cid, 0)["body_pos_history"][1], ds.frame(cid, 0)["body_pos"])
+    over = TINY + ["iterations=2", "val_every=2", "ckpt_every=2", "data.val_max_frames=4", "model.base=ridge",
+                   "model.base_components=4", "model.base_anchor=true", "model.base_kernel=3",
+                   "model.base_history=[1, 3]"]
+    run = train_run(tmp_path / "run", tiny_dataset_dir, None, over, resume=False, modality="both")
+    gp = GarmentPredictor(run, tiny_dataset_dir)
+    tpl = gp.templates[0]
+    assert gp.lags(tpl) == (1, 3) and gp.net.lags(tpl, "nrm") == ()  # positions only
+    clip = GarmentDataset(tiny_dataset_dir).load_clip(GarmentDataset(tiny_dataset_dir).clip_ids(split="test")[0])
+    whole = gp.predict(tpl, clip.motion.poses, clip.motion.root_translation, batch_size=64).vertices
+    pieces = gp.predict(tpl, clip.motion.poses, clip.motion.root_translation, batch_size=3).vertices
+    np.testing.assert_allclose(pieces, whole, atol=1e-5)

@@ -86,21 +86,31 @@ class GarmentPredictor:
         return self._fusers[template]
 
     def predict_images(self, template: str, body_vertices: torch.Tensor, root_transform: torch.Tensor,
-                       body_shape=None) -> dict[str, torch.Tensor]:
-        """Network outputs for posed bodies: ``pos`` (T, V, 3, H, W) metres in the body frame and ``nrm``
-        (T, V, 3, H, W) unit normals."""
+                       body_shape=None, frames: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Network outputs for posed bodies: ``pos`` (F, V, 3, H, W) metres in the body frame and ``nrm``
+        (F, V, 3, H, W) unit normals, for the frames ``frames`` (F,) (None: all) of ``body_vertices`` (T, Nb, 3),
+        consecutive frames of one motion: a base that looks back (:meth:`lags`) reads the frames before
+        (frame 0 where a lag reaches before it)."""
         if template not in self.templates:
             raise SkinfreeError(f"{self.run} was trained on {', '.join(self.templates)}, not on {template!r}")
         bimg = self.cache.render_body_images(body_vertices, root_transform, template, body_shape)
         timg = self.cache.template_images(template)
+        frames = torch.arange(body_vertices.shape[0]) if frames is None else torch.as_tensor(frames).long()
+        lags = self.lags(template)
+        history = None if not lags else {"pos": torch.stack(
+            [bimg["body_pos"][(frames - lag).clamp(min=0)] for lag in lags], 1)}
         out = self.net.predict(template, {"pos": timg["template_pos"], "nrm": timg["template_nrm"]},
-                               {"pos": bimg["body_pos"], "nrm": bimg["body_nrm"]})
+                               {"pos": bimg["body_pos"][frames], "nrm": bimg["body_nrm"][frames]}, history)
         for m, img in out.items():
             bad = ~torch.isfinite(img).flatten(1).all(1)
             if bad.any():
-                raise SkinfreeError(f"the {m!r} network produced NaN/inf for frame {int(bad.nonzero()[0])}")
+                raise SkinfreeError(f"the {m!r} network produced NaN/inf for frame {int(frames[bad.nonzero()[0]])}")
         enc = self.cache.encoding()
         return {"pos": enc.decode(out["pos"], dim=2), "nrm": decode_normals(out["nrm"], normalize=True, dim=2)}
+
+    def lags(self, template: str) -> tuple[int, ...]:
+        """How many frames back the position network's base looks for ``template`` (``model.base_history``)."""
+        return self.net.lags(template) if "pos" in self.net.modalities else ()
 
     def predict(self, template: str, poses, root_translation, body_shape=None, *, batch_size: int = 16,
                 progress: bool = False) -> Prediction:
@@ -136,11 +146,14 @@ class GarmentPredictor:
         failed: dict[int, str] = {}
         bar = tqdm(total=t, unit="frame", desc=f"predicting {template}", disable=not progress, dynamic_ncols=True)
         body_faces = body.faces
+        lags = self.lags(template)
         for s in range(0, t, batch_size):
             sl = slice(s, min(t, s + batch_size))
             root = bo.root_transform[sl]
             t1 = time.perf_counter()
-            img = self.predict_images(template, bo.vertices[sl], root, shape)
+            back = min(s, max(lags, default=0))  # earlier frames the base looks at
+            img = self.predict_images(template, bo.vertices[s - back:sl.stop], bo.root_transform[s - back:sl.stop],
+                                      shape, torch.arange(back, back + sl.stop - s))
             t2 = time.perf_counter()
             res = fuser(img["pos"], img["nrm"], to_body_frame(bo.vertices[sl], root), body_faces)
             secs["render+networks"] += t2 - t1

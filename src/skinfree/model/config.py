@@ -103,6 +103,10 @@ class ModelConfig:
             training frames' components.
         base_kernel_rank: the Gaussian part's outputs are kept in this many main directions (0: all), so
             its stored weights are (frames + pixels) x rank instead of frames x pixels.
+        base_history: lags in frames, e.g. ``[3, 9]``: the position base's Gaussian part also sees how the body
+            image's components changed since that many frames before (the clip's first frame where there are
+            fewer), so it can tell a swing from a pose (beyond the paper; needs ``base_kernel``; empty: the
+            current frame only). The linear part keeps to the current frame.
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -117,6 +121,7 @@ class ModelConfig:
     base_kernel: float = 0.0
     base_kernel_width: float = 0.5
     base_kernel_rank: int = 0
+    base_history: list[int] = field(default_factory=list)
 
     def stride(self) -> int | None:
         """Pixels per token side of the encoder (None: the timm architecture's own patch size, checked when
@@ -146,6 +151,10 @@ class ModelConfig:
             raise SkinfreeError("model.base_components must be >= 1 and model.base_lambda >= 0")
         if not self.base_kernel >= 0 or not self.base_kernel_width > 0 or self.base_kernel_rank < 0:
             raise SkinfreeError("model.base_kernel and base_kernel_rank must be >= 0 and model.base_kernel_width > 0")
+        if any(lag < 1 for lag in self.base_history) or len(set(self.base_history)) != len(self.base_history):
+            raise SkinfreeError(f"model.base_history must list distinct lags >= 1 frame, got {self.base_history}")
+        if self.base_history and not self.base_kernel > 0:
+            raise SkinfreeError("model.base_history needs model.base_kernel > 0 (the history enters its Gaussian part)")
         if self.base_kernel > 0 and self.base != "ridge":
             raise SkinfreeError("model.base_kernel needs model.base=ridge (with model.base=template set "
                                 "model.base_kernel=0 too)")

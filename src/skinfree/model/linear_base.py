@@ -43,7 +43,7 @@ from torch import nn
 from skinfree.errors import SkinfreeError
 
 _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
-           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out")
+           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out", "kernel_lags")
 # the dual solve is (T x T): past this many training frames an even subset of them is used
 KERNEL_MAX_FRAMES = 4096
 
@@ -51,6 +51,17 @@ KERNEL_MAX_FRAMES = 4096
 def _rbf(z: torch.Tensor, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """(B, T) Gaussian kernel ``exp(-|z - p|^2 * scale)`` of components (B, k) against points (T, k)."""
     return torch.exp(-torch.cdist(z, points.to(z.dtype)).square() * scale.to(z.dtype))
+
+
+def kernel_features(z: torch.Tensor, lagged: list[torch.Tensor]) -> torch.Tensor:
+    """(B, k (1 + L)) what the Gaussian part compares: components ``z`` (B, k) and their changes since each
+    of L earlier frames, ``z - z_lag`` for ``lagged`` (L of (B, k))."""
+    return torch.cat([z, *(z - zl for zl in lagged)], 1) if lagged else z
+
+
+def takes_history(modality: str) -> bool:
+    """Whether ``model.base_history`` reaches the base of this modality: positions only, like the anchor."""
+    return modality == "pos"
 
 
 def anchors(modality: str) -> bool:
@@ -84,13 +95,16 @@ class RidgeBase(nn.Module):
     being ``anchor_mask * body[anchor_index] + anchor_const``; with ``kernel`` also ``kernel_points`` (T, k),
     the training frames' components, ``kernel_alpha`` (T, Dy), their weights, and ``kernel_scale`` (), the
     Gaussian's inverse width; with ``kernel_rank`` r, ``kernel_alpha`` is (T, r) and ``kernel_out`` (r, Dy) maps
-    it to the pixels) are saved with the network's weights. A base saved without ``anchor_index``
+    it to the pixels; with ``history``, ``kernel_lags`` (L,) the lags and ``kernel_points`` (T, k (1 + L)) the
+    components and their changes since those frames, :func:`kernel_features`) are saved with the network's weights. A base saved without ``anchor_index``
     (before ``fill``) follows the body pixel at its own index.
     """
 
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
-                 kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0) -> None:
+                 kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0,
+                 history: Iterable[int] = ()) -> None:
         super().__init__()
+        self.history = tuple(int(lag) for lag in history)
         self.components = int(components)
         self.lam = float(lam)
         self.anchor = bool(anchor)
@@ -120,13 +134,19 @@ class RidgeBase(nn.Module):
                 if not hasattr(self, name):
                     self.register_buffer(name, torch.empty(v.shape, dtype=v.dtype))
 
+    def uses_history(self) -> bool:
+        """Whether :meth:`fit` and :meth:`forward` take the body images of earlier frames."""
+        return bool(self.history) and self.kernel > 0
+
     @torch.no_grad()
     def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
-            template: torch.Tensor | None = None) -> dict[str, float]:
+            template: torch.Tensor | None = None, history: torch.Tensor | None = None) -> dict[str, float]:
         """Fit one garment.
 
         Args:
             body: (T, V, 3, H, W) posed-body images of the training frames, encoded.
+            history: with :meth:`uses_history`, (T, L, V, 3, H, W) the body images ``self.history[l]`` frames
+                before each training frame (its clip's first frame where there are fewer).
             target: (T, V, 3, H, W) their garment images, encoded.
             mask: (V, 1, H, W) the garment template's silhouette (the body's is where any body image is
                 not zero: body images are rendered through one fixed raster).
@@ -138,9 +158,11 @@ class RidgeBase(nn.Module):
         t = body.shape[0]
         if t < 2:
             raise SkinfreeError(f"the ridge base of {garment!r} needs at least 2 training frames, got {t}")
+        history = self._check_history(garment, history, body)
         if self.kernel > 0 and t > KERNEL_MAX_FRAMES:
             keep = torch.linspace(0, t - 1, KERNEL_MAX_FRAMES).round().long()
             body, target, t = body[keep], target[keep], KERNEL_MAX_FRAMES
+            history = None if history is None else history[keep]
         xi = torch.nonzero(body.reshape(t, -1).abs().amax(0) > 0).squeeze(1)
         yi = torch.nonzero((mask > 0.5).expand_as(target[0]).reshape(-1)).squeeze(1)
         x = body.reshape(t, -1)[:, xi].double()
@@ -174,11 +196,14 @@ class RidgeBase(nn.Module):
         values = {"x_index": xi, "y_index": yi, "mean_x": mx.float(), "basis": basis.float(), "mean_y": my.float()}
         if self.kernel > 0:
             lin = z @ z.T
-            d2 = torch.cdist(z, z).square()
+            lagged = [] if history is None else [
+                (history[:, j].reshape(t, -1)[:, xi].double() - mx) @ basis for j in range(history.shape[1])]
+            zk = kernel_features(z, lagged)
+            d2 = torch.cdist(zk, zk).square()
             med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
             scale = torch.tensor(1.0 / (self.kernel_width * med), dtype=z.dtype)
             c = self.kernel * float(lin.diagonal().mean())
-            rbf = _rbf(z, z, scale)
+            rbf = _rbf(zk, zk, scale)
             alpha = torch.linalg.solve(lin + c * rbf + reg * torch.eye(t, dtype=z.dtype), y - my)
             w = z.T @ alpha  # the linear part in the primal
             gauss = c * alpha
@@ -191,7 +216,9 @@ class RidgeBase(nn.Module):
                 fitted = z @ w + rbf @ gauss @ out
             else:
                 fitted = z @ w + rbf @ gauss
-            values.update(kernel_points=z.float(), kernel_alpha=gauss.float(), kernel_scale=scale.float())
+            values.update(kernel_points=zk.float(), kernel_alpha=gauss.float(), kernel_scale=scale.float())
+            if lagged:
+                values["kernel_lags"] = torch.tensor(self.history, dtype=torch.long)
         else:
             w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
             fitted = z @ w
@@ -207,13 +234,34 @@ class RidgeBase(nn.Module):
         train_mae = float((fitted - (y - my)).abs().mean())
         return {"frames": t, "components": k, "train_mae": train_mae}
 
+    def _check_history(self, garment: str, history: torch.Tensor | None, body: torch.Tensor,
+                       lags: tuple[int, ...] | None = None) -> torch.Tensor | None:
+        """``history`` if this base (or a fitted garment's ``lags``) needs it and it fits ``body``; else None."""
+        lags = (self.history if self.uses_history() else ()) if lags is None else lags
+        if not lags:
+            return None
+        if history is None:
+            raise SkinfreeError(f"the ridge base of {garment!r} needs the body images {', '.join(map(str, lags))} "
+                                f"frames before each frame (model.base_history)")
+        want = (body.shape[0], len(lags), *body.shape[1:])
+        if tuple(history.shape) != want:
+            raise SkinfreeError(f"earlier body images for the ridge base of {garment!r} must be {want}, "
+                                f"got {tuple(history.shape)}")
+        return history
+
+    def lags(self, garment: str) -> tuple[int, ...]:
+        """The lags, in frames, of the earlier body images garment ``garment``'s fitted base takes (may be ())."""
+        key = self._key(garment, "kernel_lags")
+        return tuple(int(v) for v in getattr(self, key).tolist()) if hasattr(self, key) else ()
+
     def device_of(self) -> torch.device:
         b = next(iter(self.buffers()), None)
         return b.device if b is not None else torch.device("cpu")
 
-    def forward(self, names: Iterable[str], body: torch.Tensor) -> torch.Tensor:
+    def forward(self, names: Iterable[str], body: torch.Tensor, history: torch.Tensor | None = None) -> torch.Tensor:
         """(B, V, 3, H, W) base images for body images ``body`` (B, V, 3, H, W) of garments ``names`` (B);
-        zero outside each garment's silhouette."""
+        zero outside each garment's silhouette. ``history`` (B, L, V, 3, H, W): the body images :meth:`lags`
+        frames before each frame, for garments fitted with them (ignored by the others)."""
         names = list(names)
         if len(names) != body.shape[0]:
             raise SkinfreeError(f"{len(names)} garment names for {body.shape[0]} frames")
@@ -231,7 +279,13 @@ class RidgeBase(nn.Module):
             z = (x - p["mean_x"]) @ p["basis"]
             y = z @ p["weight"] + p["mean_y"]
             if "kernel_alpha" in p:
-                g_out = _rbf(z, p["kernel_points"], p["kernel_scale"]) @ p["kernel_alpha"]
+                lags = tuple(int(v) for v in p["kernel_lags"].tolist()) if "kernel_lags" in p else ()
+                lagged = []
+                if lags:
+                    h = self._check_history(g, history, body, lags)[idx]
+                    lagged = [(h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]) @ p["basis"]
+                              for j in range(len(lags))]
+                g_out = _rbf(kernel_features(z, lagged), p["kernel_points"], p["kernel_scale"]) @ p["kernel_alpha"]
                 y = y + (g_out @ p["kernel_out"] if "kernel_out" in p else g_out)
             if "anchor_mask" in p:
                 src = p.get("anchor_index", p["y_index"])

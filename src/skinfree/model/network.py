@@ -48,7 +48,7 @@ class TransferNet(nn.Module):
         self.decoder = Decoder(dim, grid, stride, cfg.decoder)
         self.ridge: RidgeBase | None = (RidgeBase(cfg.base_components, cfg.base_lambda, cfg.base_anchor,
                                                      cfg.base_anchor_fill, cfg.base_kernel,
-                                                     cfg.base_kernel_width, cfg.base_kernel_rank)
+                                                     cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history)
                                           if cfg.base == "ridge" else None)
 
     def check_images(self, x: torch.Tensor, name: str) -> None:
@@ -141,12 +141,14 @@ def template_groups(template: torch.Tensor, names: list[str] | None) -> tuple[to
 
 
 def predict_views(net: nn.Module, template: torch.Tensor, body: torch.Tensor,
-                  garment_tokens: torch.Tensor | None = None, names: list[str] | None = None) -> torch.Tensor:
+                  garment_tokens: torch.Tensor | None = None, names: list[str] | None = None,
+                  history: torch.Tensor | None = None) -> torch.Tensor:
     """Run ``net`` on multi-view batches: template/body (B, V, 3, H, W) -> prediction (B, V, 3, H, W).
 
     ``garment_tokens`` may be (V, M, D) (one garment, cached) and is then repeated over the batch;
     ``names`` (B garment names) lets frames of one garment share one template encoding; a network with a
-    ridge base needs them (its base is per garment).
+    ridge base needs them (its base is per garment). ``history`` (B, L, V, 3, H, W): the body images of
+    earlier frames a base fitted with ``model.base_history`` takes.
     """
     if template.ndim != 5 or body.ndim != 5:
         raise SkinfreeError(f"expected (B, V, 3, H, W) images, got {tuple(template.shape)} and {tuple(body.shape)}")
@@ -162,6 +164,6 @@ def predict_views(net: nn.Module, template: torch.Tensor, body: torch.Tensor,
     if ridge is not None:
         if names is None or len(names) != bsz:
             raise SkinfreeError("a network with a ridge base needs the garment name of every frame")
-        base = fold_views(ridge(names, body))
+        base = fold_views(ridge(names, body, history))
     out = net(fold_views(template), fold_views(body), garment_tokens, groups, base)
     return unfold_views(out, views)

@@ -61,13 +61,16 @@ class TransferPredictor:
 
     @torch.no_grad()
     def predict(self, template: str, template_images: dict[str, torch.Tensor],
-                body_images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+                body_images: dict[str, torch.Tensor], history: dict[str, torch.Tensor] | None = None
+                ) -> dict[str, torch.Tensor]:
         """Predicted posed-garment images of one garment for a batch of frames.
 
         Args:
             template: the garment's name (cache key).
             template_images: modality -> (V, 3, H, W) template images in [0, 1].
             body_images: modality -> (B, V, 3, H, W) posed-body images in [0, 1].
+            history: modality -> (B, L, V, 3, H, W) the body images :meth:`lags` frames before each frame,
+                for a network whose base takes them.
 
         Returns:
             modality -> (B, V, 3, H, W) predicted images, for each modality in ``body_images``.
@@ -87,7 +90,9 @@ class TransferPredictor:
             t_b = tmpl.unsqueeze(0).expand(bsz, *tmpl.shape)
             tok_b = tok.unsqueeze(0).expand(bsz, *tok.shape).reshape(bsz * views, *tok.shape[1:])
             body = body.to(self.device, torch.float32)
-            base = None if net.ridge is None else fold_views(net.ridge([template] * bsz, body))
+            hist = (history or {}).get(m)
+            hist = None if hist is None else hist.to(self.device, torch.float32)
+            base = None if net.ridge is None else fold_views(net.ridge([template] * bsz, body, hist))
             pred = net(fold_views(t_b), fold_views(body), tok_b, None, base)
             out[m] = unfold_views(pred, views)
         return out
@@ -104,12 +109,19 @@ class TransferPredictor:
                 continue
             body, tmpl = batch[f"body_{m}"], batch[f"template_{m}"]
             res = torch.empty(body.shape, dtype=torch.float32, device=self.device)
+            hist = batch.get(f"body_{m}_history")
             for name in dict.fromkeys(names):
                 idx = torch.tensor([i for i, n in enumerate(names) if n == name])
-                pred = self.predict(name, {m: tmpl[int(idx[0])]}, {m: body[idx]})[m]
+                pred = self.predict(name, {m: tmpl[int(idx[0])]}, {m: body[idx]},
+                                    None if hist is None else {m: hist[idx]})[m]
                 res[idx.to(self.device)] = pred
             out[m] = res
         return out
+
+    def lags(self, template: str, modality: str = "pos") -> tuple[int, ...]:
+        """The lags, in frames, of the earlier body images this modality's network takes for ``template``."""
+        net = self._net(modality)
+        return () if net.ridge is None or not net.ridge.has(template) else net.ridge.lags(template)
 
     def clear_cache(self) -> None:
         """Forget the cached garment tokens."""

@@ -22,6 +22,7 @@ import logging
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -387,12 +388,9 @@ class RenderCache:
         grend = self.garment_renderer(template)
         brend = self.body_renderer(template, shape)
         g = torch.from_numpy(np.array(a.garment(frame)))
-        b = torch.from_numpy(np.array(a.body(frame)))
-        full = torch.zeros(brend.num_vertices, 6)
-        full[torch.from_numpy(a.body_ids)] = torch.cat([enc.encode(b[:, :3]), encode_normals(b[:, 3:])], -1)
         with torch.no_grad():
             tg = grend(torch.cat([enc.encode(g[:, :3]), encode_normals(g[:, 3:])], -1))[0]
-            bd = brend(full)[0]
+        bd = self._body_frame(cid, frame)
         return {
             "template_pos": timg["template_pos"], "template_nrm": timg["template_nrm"],
             "body_pos": bd[:, :3].contiguous(), "body_nrm": bd[:, 3:].contiguous(),
@@ -400,6 +398,22 @@ class RenderCache:
             "mask": timg["mask"], "body_mask": brend.mask,
             "template": template, "clip_id": cid, "frame": frame, "shape_id": info["shape_id"],
         }
+
+    def body_pos(self, cid: str, frame: int) -> torch.Tensor:
+        """(V, 3, H, W) the posed-body position image of one frame (as in :meth:`frame_images`)."""
+        return self._body_frame(cid, int(frame))[:, :3].contiguous()
+
+    def _body_frame(self, cid: str, frame: int) -> torch.Tensor:
+        """(V, 6, H, W) encoded body positions and normals of one frame."""
+        a = self.clip_attributes(cid)
+        info = self._clip_info_mem(cid)
+        brend = self.body_renderer(info["template"], np.asarray(info["body_shape"], np.float32))
+        enc = self.encoding()
+        b = torch.from_numpy(np.array(a.body(frame)))
+        full = torch.zeros(brend.num_vertices, 6)
+        full[torch.from_numpy(a.body_ids)] = torch.cat([enc.encode(b[:, :3]), encode_normals(b[:, 3:])], -1)
+        with torch.no_grad():
+            return brend(full)[0]
 
     def _clip_info_mem(self, cid: str) -> dict:
         key = ("cinfo", cid)
@@ -448,6 +462,8 @@ class FrameImageDataset(ClipFrames):
         templates: only clips of these templates.
         clip_ids: only these clips (overrides ``split`` and ``templates``).
         fov_deg, margin, encoding: see :class:`RenderCache`.
+        history: lags in frames: each item also holds ``body_pos_history`` (L, V, 3, H, W), the body position
+            images that many frames before (the clip's first frame where there are fewer).
     """
 
     def __init__(
@@ -460,7 +476,11 @@ class FrameImageDataset(ClipFrames):
         fov_deg: float = FOV_DEG,
         margin: float = MARGIN,
         encoding: PositionEncoding | None = None,
+        history: Sequence[int] = (),
     ) -> None:
+        self.history = tuple(int(lag) for lag in history)
+        if any(lag < 1 for lag in self.history):
+            raise SkinfreeError(f"history lags must be >= 1 frame, got {list(self.history)}")
         self.cache = RenderCache(dataset, resolution, fov_deg, margin, encoding)
         ds = self.cache.dataset
         if split not in (None, "train", "test"):
@@ -491,7 +511,11 @@ class FrameImageDataset(ClipFrames):
         return sorted({self.cache._clip_info_mem(c)["template"] for c in self.clip_ids})
 
     def frame(self, clip_id: str, k: int) -> dict:
-        return self.cache.frame_images(clip_id, k)
+        item = self.cache.frame_images(clip_id, k)
+        if self.history:
+            item["body_pos_history"] = torch.stack([self.cache.body_pos(clip_id, max(0, k - lag))
+                                                    for lag in self.history])
+        return item
 
     def encoding(self, template: str | None = None) -> PositionEncoding:
         """The position encoding that decodes this dataset's position images (shared by all templates)."""

@@ -26,6 +26,11 @@ def modality_keys(modality: str) -> tuple[str, ...]:
     return (f"template_{modality}", f"body_{modality}", f"target_{modality}", "mask")
 
 
+def history_key(modality: str) -> str:
+    """The item key of the earlier frames' body images (``model.base_history``), (L, V, 3, H, W)."""
+    return f"body_{modality}_history"
+
+
 def collate(items: Sequence[dict]) -> dict:
     """Stack tensors along a new batch axis; other values (names, frame numbers) become lists."""
     if not items:
@@ -55,7 +60,7 @@ class CachedModality(Dataset):
 
     def __init__(self, base: Dataset, modality: str) -> None:
         self.base = base
-        self.keys = modality_keys(modality)
+        self.keys = (*modality_keys(modality), history_key(modality))
         self._cache: dict[int, dict] = {}
 
     def __len__(self) -> int:
@@ -137,10 +142,12 @@ class SampleSchedule:
 
 
 def build_frame_datasets(data_dir: str | os.PathLike, render: RenderConfig, val_split: str | None,
-                         templates: list[str] | None = None) -> tuple[Dataset, Dataset | None]:
+                         templates: list[str] | None = None, history: Sequence[int] = ()
+                         ) -> tuple[Dataset, Dataset | None]:
     """Training (split ``train``) and validation datasets of frames rendered as ``render`` asks from a dataset
-    folder, restricted to the garments ``templates`` (None: all)."""
-    framing = {"fov_deg": render.fov_deg, "margin": render.margin}
+    folder, restricted to the garments ``templates`` (None: all); ``history``: lags of the earlier body images
+    each item also holds (``model.base_history``)."""
+    framing = {"fov_deg": render.fov_deg, "margin": render.margin, "history": history}
     ds = GarmentDataset(data_dir)
     if templates is not None:
         unknown = sorted(set(templates) - set(ds.template_names))

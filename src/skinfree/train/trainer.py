@@ -24,12 +24,12 @@ from torch.utils.data import DataLoader, Dataset
 
 from skinfree.config import apply_overrides, config_from_dict, config_to_dict, read_config, save_config
 from skinfree.errors import SkinfreeError
-from skinfree.model.linear_base import anchors
+from skinfree.model.linear_base import anchors, takes_history
 from skinfree.model.loss import masked_l1, masked_mae_sums
 from skinfree.model.network import MODALITIES, TransferNet, predict_views
 from skinfree.train.checkpoint import has_checkpoint, load_checkpoint, load_weights_into, save_checkpoint
 from skinfree.train.config import RESUMABLE_KEYS, TrainConfig, config_differences
-from skinfree.train.data import CachedModality, SampleSchedule, check_item, collate, modality_keys
+from skinfree.train.data import CachedModality, SampleSchedule, check_item, collate, history_key, modality_keys
 
 log = logging.getLogger("skinfree.train")
 
@@ -133,6 +133,12 @@ def _to(batch: dict, keys: Sequence[str], device: torch.device) -> list[torch.Te
     return [batch[k].to(device, non_blocking=True).float() for k in keys]
 
 
+def _history(batch: dict, modality: str, device: torch.device) -> torch.Tensor | None:
+    """The batch's earlier body images (``model.base_history``), if its items carry them."""
+    h = batch.get(history_key(modality))
+    return None if h is None else h.to(device, non_blocking=True).float()
+
+
 def _autocast(cfg: TrainConfig, device: torch.device):
     if cfg.precision == "bf16":
         return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
@@ -159,7 +165,8 @@ def evaluate_network(net: TransferNet, ds: Dataset, modality: str, batch_size: i
     for s in range(0, len(idx), batch_size):
         batch = collate([ds[i] for i in idx[s:s + batch_size]])
         tmpl, body, tgt, mask = _to(batch, keys, dist.device)
-        pred = predict_views(net, tmpl, body, names=batch.get("template")).float()
+        pred = predict_views(net, tmpl, body, names=batch.get("template"),
+                             history=_history(batch, modality, dist.device)).float()
         e, c = masked_mae_sums(pred, tgt, mask)
         b, _ = masked_mae_sums(tmpl, tgt, mask)
         err, base, cnt = err + e, base + b, cnt + c
@@ -219,11 +226,20 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
         groups.setdefault(str(it["template"]), []).append(i)
     out = {}
     net.ridge.anchor = net.ridge.anchor and anchors(modality)  # type: ignore[union-attr]
+    if not takes_history(modality):
+        net.ridge.history = ()  # type: ignore[union-attr]
+    hkey = history_key(modality)
     for g, idx in groups.items():
         body = torch.stack([items[i][f"body_{modality}"] for i in idx]).float()
         tgt = torch.stack([items[i][f"target_{modality}"] for i in idx]).float()
+        hist = None
+        if net.ridge.uses_history():  # type: ignore[union-attr]
+            if hkey not in items[idx[0]]:
+                raise SkinfreeError(f"model.base_history needs dataset items with {hkey!r} (the body images of "
+                                    f"earlier frames); this dataset's items have none")
+            hist = torch.stack([items[i][hkey] for i in idx]).float()
         out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
-                               items[idx[0]][f"template_{modality}"].float())
+                               items[idx[0]][f"template_{modality}"].float(), hist)
         if not quiet:
             log.info("%s: ridge base for %s from %d frames, %d components, train masked L1 %.5f", modality, g,
                      out[g]["frames"], out[g]["components"], out[g]["train_mae"])
@@ -329,7 +345,8 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
                 for g in opt.param_groups:
                     g["lr"] = lr
                 with _autocast(cfg, device):
-                    pred = predict_views(model, tmpl, body, names=batch.get("template"))
+                    pred = predict_views(model, tmpl, body, names=batch.get("template"),
+                                         history=_history(batch, modality, device))
                 loss = masked_l1(pred.float(), tgt, mask).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
