@@ -442,8 +442,10 @@ def test_kernel_base_with_history_tells_a_swing_from_a_pose():
     torch.testing.assert_close(again(["shirt"] * 50, body[150:], history[150:]),
                                hist(["shirt"] * 50, body[150:], history[150:]))
     assert RidgeBase(3, 1e-3, history=(2,)).uses_history() is False  # no kernel: nothing looks back
-    for bad, why in ((["model.base_kernel=0", "model.base_history=[3]"], "needs model.base_kernel"),
-                     (["model.base_kernel=1", "model.base_history=[0]"], "distinct lags >= 1"),
+    inert = tiny("model.base=ridge", "model.base_kernel=0", "model.base_history=[3]")  # nothing to look back with
+    assert inert.model.history_lags() == [] and tiny("model.base=ridge", "model.base_kernel=1",
+                                                     "model.base_history=[3]").model.history_lags() == [3]
+    for bad, why in ((["model.base_kernel=1", "model.base_history=[0]"], "distinct lags >= 1"),
                      (["model.base_kernel=1", "model.base_history=[3, 3]"], "distinct lags >= 1")):
         with pytest.raises(SkinfreeError, match=why):
             tiny("model.base=ridge", *bad)

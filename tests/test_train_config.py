@@ -145,6 +145,9 @@ def test_a_setting_that_changes_nothing_is_no_difference():
     assert config_differences(make_train_config("cpu"), make_train_config("cpu", ["model.base_kernel_rank=0"])) == [
         "model.base_kernel_rank"]
     assert config_differences(lin, make_train_config("cpu")) == ["model.base_kernel", "model.base_kernel_rank"]
+    assert config_differences(lin, make_train_config("cpu", ["model.base_kernel=0", "model.base_history=[3, 9]"])) == []
+    assert config_differences(make_train_config("cpu"), make_train_config("cpu", ["model.base_history=[3, 9]"])) == [
+        "model.base_history"]
 
 
 def test_the_image_size_is_a_render_setting_and_old_runs_still_read(tmp_path):

@@ -105,8 +105,8 @@ class ModelConfig:
             its stored weights are (frames + pixels) x rank instead of frames x pixels.
         base_history: lags in frames, e.g. ``[3, 9]``: the position base's Gaussian part also sees how the body
             image's components changed since that many frames before (the clip's first frame where there are
-            fewer), so it can tell a swing from a pose (beyond the paper; needs ``base_kernel``; empty: the
-            current frame only). The linear part keeps to the current frame.
+            fewer), so it can tell a swing from a pose (beyond the paper; empty: the current frame only). The
+            linear part keeps to the current frame; without ``base_kernel`` it has no effect.
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -122,6 +122,10 @@ class ModelConfig:
     base_kernel_width: float = 0.5
     base_kernel_rank: int = 0
     base_history: list[int] = field(default_factory=list)
+
+    def history_lags(self) -> list[int]:
+        """The lags the position base looks back by: ``base_history`` where the kernel is on, else none."""
+        return list(self.base_history) if self.base == "ridge" and self.base_kernel > 0 else []
 
     def stride(self) -> int | None:
         """Pixels per token side of the encoder (None: the timm architecture's own patch size, checked when
@@ -153,8 +157,6 @@ class ModelConfig:
             raise SkinfreeError("model.base_kernel and base_kernel_rank must be >= 0 and model.base_kernel_width > 0")
         if any(lag < 1 for lag in self.base_history) or len(set(self.base_history)) != len(self.base_history):
             raise SkinfreeError(f"model.base_history must list distinct lags >= 1 frame, got {self.base_history}")
-        if self.base_history and not self.base_kernel > 0:
-            raise SkinfreeError("model.base_history needs model.base_kernel > 0 (the history enters its Gaussian part)")
         if self.base_kernel > 0 and self.base != "ridge":
             raise SkinfreeError("model.base_kernel needs model.base=ridge (with model.base=template set "
                                 "model.base_kernel=0 too)")

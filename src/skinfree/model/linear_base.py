@@ -31,6 +31,12 @@ step. Its outputs are kept in the ``kernel_rank`` main directions of its fitted 
 as all to 0.01 mm, files 3-5x smaller). Benchmark held-out frames (``benchmarks/bench_linear_bases.py``), mean
 image error in mm, procedural / mocap, anchored linear -> kernel 10 at width 0.5: pants 24.1 / 47.8 -> 21.1 /
 45.7, t-shirt 16.0 / 20.6 -> 14.7 / 19.7, skirt 21.4 / 38.3 -> 21.1 / 37.5, dress 30.8 / 48.9 -> 30.7 / 48.3.
+
+With ``history`` (``model.base_history``, lags in frames) the Gaussian part compares the components and their
+changes since those earlier frames, so one pose reached while rising and while falling can map to different
+garments (a skirt lags behind the legs). The linear part keeps to the current frame. Benchmark test frames
+(``benchmarks/bench_kernel_cv.py --history 3 9``), mean image error in mm, all test clips, without -> with:
+dress 38.2 -> 37.4, skirt 27.9 -> 27.2, pants 31.5 -> 30.6, t-shirt 16.9 -> 16.7.
 """
 
 from __future__ import annotations

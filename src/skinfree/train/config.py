@@ -157,6 +157,7 @@ INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model
                                                "model.base_kernel_width": ("model.base_kernel", 0.0),
                                                "model.base_kernel_rank": ("model.base_kernel", 0.0),
                                                "model.base_history": ("model.base_kernel", 0.0)}
+# (base_history also does nothing under base: template, which refuses a kernel anyway)
 
 
 def _node(d: dict, key: str) -> tuple[dict, str]:

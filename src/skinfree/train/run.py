@@ -93,7 +93,7 @@ def train_run(run_dir: str | os.PathLike, data_dir: str | os.PathLike,
         cfg = make_train_config(config, list(overrides))
     cfg = prepare_run(run, cfg, resume, overrides)
     train_ds, val_ds = build_frame_datasets(data_dir, cfg.render, cfg.data.val_split, cfg.data.templates,
-                                            cfg.model.base_history)
+                                            cfg.model.history_lags())
     run.mkdir(parents=True, exist_ok=True)
     if not resume or not (run / RUN_DATA_FILE).exists():
         record_run_dataset(run, data_dir, cfg.render, encoding=train_ds.encoding())
