@@ -5,7 +5,8 @@
 # One change beyond the paper: the decoder's residual is added to a closed-form ridge map of the posed-body
 # image (model.base: ridge) instead of the template image; for positions the ridge fits the residual over a
 # pixel-aligned anchor, the posed body's pixel plus its mean offset (model.base_anchor), and the map from the
-# body image is a kernel ridge, linear plus Gaussian (model.base_kernel).
+# body image is a kernel ridge, linear plus Gaussian (model.base_kernel), whose Gaussian part also sees the
+# body's recent motion (model.base_history).
 render:
   image_size: 64              # the networks' images, front and back (render.fov_deg, render.margin: the framing)
 model:
@@ -38,7 +39,7 @@ model:
   base_kernel: 10.0           # beyond the paper: a Gaussian kernel beside the linear one (kernel ridge base)
   base_kernel_width: 0.5
   base_kernel_rank: 128
-  base_history: []            # beyond the paper: lags in frames, e.g. [3, 9], for the kernel to see the recent motion
+  base_history: [3, 9]        # beyond the paper: the kernel also sees the body's change since 3 and 9 frames before
 data:
   val_split: test
   val_max_frames: 96

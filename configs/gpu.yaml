@@ -35,6 +35,7 @@ model:
   base_kernel: 10.0           # beyond the paper: a Gaussian kernel beside the linear one (kernel ridge base)
   base_kernel_width: 0.5
   base_kernel_rank: 128
+  base_history: [3, 9]        # beyond the paper: the kernel also sees the recent motion
 data:
   val_split: test
   val_max_frames: 64

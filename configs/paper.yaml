@@ -35,6 +35,7 @@ model:
   base_kernel: 0.0
   base_kernel_width: 0.5
   base_kernel_rank: 0
+  base_history: []
 data:
   val_split: test
   val_max_frames: 256

@@ -113,6 +113,7 @@ def test_a_new_setting_at_its_old_value_keeps_run_identities():
     assert not new, f"settings {sorted(new)} are new: add them to ADDED_KEYS with the value earlier runs had"
     assert identity_dict(make_train_config("cpu"))["model"]["base_anchor"] is True  # another value counts
     assert identity_dict(make_train_config("cpu"))["model"]["base_kernel"] == 10.0
+    assert identity_dict(make_train_config("cpu"))["model"]["base_history"] == [3, 9]
 
 
 def test_a_run_saved_before_a_setting_existed_reads_as_its_old_value():
@@ -144,9 +145,10 @@ def test_a_setting_that_changes_nothing_is_no_difference():
     assert "base_kernel_rank" not in identity_dict(lin)["model"]
     assert config_differences(make_train_config("cpu"), make_train_config("cpu", ["model.base_kernel_rank=0"])) == [
         "model.base_kernel_rank"]
-    assert config_differences(lin, make_train_config("cpu")) == ["model.base_kernel", "model.base_kernel_rank"]
+    assert config_differences(lin, make_train_config("cpu")) == ["model.base_history", "model.base_kernel",
+                                                                 "model.base_kernel_rank"]
     assert config_differences(lin, make_train_config("cpu", ["model.base_kernel=0", "model.base_history=[3, 9]"])) == []
-    assert config_differences(make_train_config("cpu"), make_train_config("cpu", ["model.base_history=[3, 9]"])) == [
+    assert config_differences(make_train_config("cpu"), make_train_config("cpu", ["model.base_history=[]"])) == [
         "model.base_history"]
 
 

@@ -16,8 +16,8 @@ so the ablated model trains and is evaluated exactly like ours:
 - ``no_anchor`` (plain ridge base): neither the kernel nor the pixel anchor: the ridge base maps the body
   image linearly to the garment image itself instead of to the residual over the posed-body pixel plus its
   mean offset (``model.base_anchor``). Against ``no_kernel`` it measures the anchor.
-- ``history`` (with motion history; beyond the paper, an addition rather than a removal): the position
-  base's kernel also sees the body's change since 3 and 9 frames before (``model.base_history``).
+- ``no_history`` (current frame only): the position base's kernel sees the body of the current frame only,
+  not its change since 3 and 9 frames before (``model.base_history``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ NETWORK_ABLATIONS: dict[str, list[str]] = {
     "template_base": ["model.base=template", "model.base_anchor=false", "model.base_kernel=0"],
     "no_kernel": ["model.base_kernel=0"],
     "no_anchor": ["model.base_anchor=false", "model.base_kernel=0"],
-    "history": ["model.base_history=[3, 9]"],
+    "no_history": ["model.base_history=[]"],
 }
 
 

@@ -171,7 +171,8 @@ def cpu_model_config() -> ModelConfig:
     encoder with 8x8 patches (64 tokens of width 192), K=2 refinement blocks, and the ridge base (beyond
     the paper: on the demo it took ours from 40.1 to 27.4 mm RMSE, LBS 27.5), anchored for positions
     (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt), with a Gaussian kernel
-    beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips)."""
+    beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips) that also
+    sees the body's change since 3 and 9 frames before (benchmark RMSE: see the README's ablation ``no_history``)."""
     return ModelConfig(
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),
         refine=RefineConfig(num_blocks=2, num_heads=3),
@@ -180,4 +181,5 @@ def cpu_model_config() -> ModelConfig:
         base_anchor=True,
         base_kernel=10.0,
         base_kernel_rank=128,
+        base_history=[3, 9],
     )

@@ -61,7 +61,7 @@ def _methods() -> dict[str, BenchMethod]:
     labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder",
               "template_base": "w/o ridge base", "no_kernel": "w/o kernel (linear anchored ridge base)",
               "no_anchor": "w/o kernel or pixel anchor (plain ridge base)",
-              "history": "with motion history in the kernel (3, 9 frames)"}
+              "no_history": "w/o motion history (kernel on the current frame)"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 
