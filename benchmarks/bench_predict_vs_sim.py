@@ -164,17 +164,24 @@ def main() -> int:
     enc = gp.cache.encoding()
     from skinfree.render.encoding import decode_normals
 
+    back_max = max(gp.lags(a.garment), default=0)
+
     def run_batch(sl, timed: bool) -> None:
+        # as GarmentPredictor.predict: a base that looks back also renders the frames before the batch
+        back = min(sl.start, back_max)
+        win = slice(sl.start - back, sl.stop)
         t = time.perf_counter()
-        out = body.forward(poses[sl], trans[sl], shape)
+        out = body.forward(poses[win], trans[win], shape)
         t1 = time.perf_counter()
         img = gp.cache.render_body_images(out.vertices, out.root_transform, a.garment, shape)
         t2 = time.perf_counter()
+        hist = _history(gp, a.garment, img)
+        hist = None if hist is None else {"pos": hist["pos"][back:]}
         net = gp.net.predict(a.garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
-                             {"pos": img["body_pos"], "nrm": img["body_nrm"]}, _history(gp, a.garment, img))
+                             {"pos": img["body_pos"][back:], "nrm": img["body_nrm"][back:]}, hist)
         pos, nrm = enc.decode(net["pos"], dim=2), decode_normals(net["nrm"], normalize=True, dim=2)
         t3 = time.perf_counter()
-        fuser(pos, nrm, to_body_frame(out.vertices, out.root_transform), body.faces)
+        fuser(pos, nrm, to_body_frame(out.vertices[back:], out.root_transform[back:]), body.faces)
         t4 = time.perf_counter()
         if timed:
             for k, dt in zip(parts, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
