@@ -17,6 +17,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from skinfree.model import TransferNet, TransferPredictor, masked_l1, predict_views
+from skinfree.model.linear_base import anchors, takes_history
 from skinfree.train.config import make_train_config
 from skinfree.train.trainer import lr_at
 
@@ -42,9 +43,22 @@ def batch(cfg, n: int, views: int = 2) -> dict:
     s = cfg.render.image_size
     g = torch.Generator().manual_seed(0)
     t = torch.rand(1, views, 3, s, s, generator=g).expand(n, -1, -1, -1, -1).contiguous()
+    lags = len(cfg.model.history_lags())
     return {"template": ["shirt"] * n, "template_pos": t, "body_pos": torch.rand(n, views, 3, s, s, generator=g),
             "target_pos": torch.rand(n, views, 3, s, s, generator=g),
-            "mask": (torch.rand(n, views, 1, s, s, generator=g) > 0.3).float()}
+            "mask": (torch.rand(n, views, 1, s, s, generator=g) > 0.3).float(),
+            "body_pos_history": torch.rand(n, lags, views, 3, s, s, generator=g) if lags else None}
+
+
+def fit_base(net, b: dict, modality: str) -> None:
+    """Fit a ridge base to the random batch (its cost does not depend on the values)."""
+    if net.ridge is None:
+        return
+    net.ridge.anchor = net.ridge.anchor and anchors(modality)
+    if not takes_history(modality):
+        net.ridge.history = ()
+    hist = b["body_pos_history"] if net.ridge.uses_history() else None
+    net.ridge.fit("shirt", b["body_pos"], b["target_pos"], b["mask"][0], b["template_pos"][0], hist)
 
 
 def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
@@ -61,12 +75,14 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
     # training: forward + backward + Adam on one network, frames of one garment
     params = [p for p in net.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.optim.lr)
-    b = batch(cfg, bs)
+    b = batch(cfg, max(bs, cfg.model.base_components + 1))
+    fit_base(net, b, "pos")
+    b = {k: v[:bs] if v is not None else None for k, v in b.items()}
 
     def step(i: int) -> None:
         for gr in opt.param_groups:
             gr["lr"] = lr_at(cfg, i)
-        pred = predict_views(net, b["template_pos"], b["body_pos"], names=b["template"])
+        pred = predict_views(net, b["template_pos"], b["body_pos"], names=b["template"], history=b["body_pos_history"])
         loss = masked_l1(pred, b["target_pos"], b["mask"]).mean()
         opt.zero_grad()
         loss.backward()
@@ -83,14 +99,17 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
     train_sps = bs / dt
     # inference: both networks through the TransferPredictor (template tokens cached per garment)
     nets = {"pos": net.eval(), "nrm": TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False).eval()}
+    fit_base(nets["nrm"], batch(cfg, max(bs, cfg.model.base_components + 1)), "nrm")
     pr = TransferPredictor(nets, cfg)
     tmpl = {m: torch.rand(2, 3, s, s) for m in nets}
     body = {m: torch.rand(frames, 2, 3, s, s) for m in nets}
-    pr.predict("shirt", tmpl, body)
+    lags = pr.lags("shirt")
+    hist = {"pos": torch.rand(frames, len(lags), 2, 3, s, s)} if lags else None
+    pr.predict("shirt", tmpl, body, hist)
     t0 = time.perf_counter()
     reps = 2
     for _ in range(reps):
-        pr.predict("shirt", tmpl, body)
+        pr.predict("shirt", tmpl, body, hist)
     ms = (time.perf_counter() - t0) / reps / frames * 1e3
     return {"config": name, "image": s, "params_M": net.num_parameters() / 1e6,
             "trainable_M": net.num_parameters(True) / 1e6, "enc_gflop_view": f_enc / 1e9,

@@ -49,7 +49,8 @@ def test_training_beats_copy_baseline_on_two_garments(tmp_path):
     # The TransferPredictor (template features cached per garment) gives the same images as the network.
     batch = collate([va[i] for i in range(6)])
     out = TransferPredictor(models, saved).predict_batch(batch)["pos"]
-    direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"])
+    direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"],
+                           history=batch["body_pos_history"])
     assert torch.allclose(out, direct, atol=1e-5)
 
 
@@ -383,8 +384,9 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path,
     net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False)
     fit_ridge_base(net, tr, "pos", quiet=True)
     batch = collate([va[i] for i in range(6)])
-    untrained = predict_views(net, batch["template_pos"], batch["body_pos"], names=batch["template"])
-    torch.testing.assert_close(untrained, net.ridge(batch["template"], batch["body_pos"]))  # decoder starts at 0
+    hist = batch["body_pos_history"]  # the CPU config's base looks back (used where it has a kernel)
+    untrained = predict_views(net, batch["template_pos"], batch["body_pos"], names=batch["template"], history=hist)
+    torch.testing.assert_close(untrained, net.ridge(batch["template"], batch["body_pos"], hist))  # decoder starts at 0
     with pytest.raises(SkinfreeError, match="garment name of every frame"):
         predict_views(net, batch["template_pos"], batch["body_pos"])
 
@@ -398,7 +400,8 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path,
     hist = load_checkpoint(run / "pos", with_optim=False)[2]["history"]
     assert hist[-1]["mae"] < hist[-1]["baseline_mae"]
     out = TransferPredictor(models, saved).predict_batch(batch)["pos"]
-    direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"])
+    direct = predict_views(models["pos"], batch["template_pos"], batch["body_pos"], names=batch["template"],
+                           history=batch["body_pos_history"])
     assert torch.allclose(out, direct, atol=1e-5)
     with pytest.raises(SkinfreeError, match="base"):
         tiny("model.base=pca")
