@@ -477,3 +477,13 @@ def test_a_run_with_history_predicts_clips_the_same_in_any_batch_size(tiny_datas
     whole = gp.predict(tpl, clip.motion.poses, clip.motion.root_translation, batch_size=64).vertices
     pieces = gp.predict(tpl, clip.motion.poses, clip.motion.root_translation, batch_size=3).vertices
     np.testing.assert_allclose(pieces, whole, atol=1e-5)
+
+
+def test_a_dataset_without_earlier_frames_is_one_line_for_a_base_that_looks_back(tmp_path):
+    # a user's own dataset may lack body_pos_history: the CPU default's base needs it, and says how to do without
+    cfg = tiny("iterations=1", "val_every=1", "ckpt_every=1")
+    with pytest.raises(SkinfreeError, match=r"set model.base_history=\[\] to use the current frame only"):
+        train(cfg, SyntheticFrames(8, 16, history=()), None, tmp_path / "a", modality="pos", quiet=True)
+    run = train(tiny("iterations=1", "val_every=1", "ckpt_every=1", "model.base_history=[]"),
+                SyntheticFrames(8, 16, history=()), None, tmp_path / "b", modality="pos", quiet=True)
+    assert load_run(run)[0]["pos"].ridge.lags("shirt") == ()

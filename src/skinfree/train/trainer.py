@@ -236,7 +236,8 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
         if net.ridge.uses_history():  # type: ignore[union-attr]
             if hkey not in items[idx[0]]:
                 raise SkinfreeError(f"model.base_history needs dataset items with {hkey!r} (the body images of "
-                                    f"earlier frames); this dataset's items have none")
+                                    f"earlier frames); this dataset's items have none (set model.base_history=[] "
+                                    f"to use the current frame only)")
             hist = torch.stack([items[i][hkey] for i in idx]).float()
         out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
                                items[idx[0]][f"template_{modality}"].float(), hist)
