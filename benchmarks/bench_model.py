@@ -17,7 +17,6 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from skinfree.model import TransferNet, TransferPredictor, masked_l1, predict_views
-from skinfree.model.linear_base import anchors, takes_history
 from skinfree.train.config import make_train_config
 from skinfree.train.trainer import lr_at
 
@@ -54,9 +53,7 @@ def fit_base(net, b: dict, modality: str) -> None:
     """Fit a ridge base to the random batch (its cost does not depend on the values)."""
     if net.ridge is None:
         return
-    net.ridge.anchor = net.ridge.anchor and anchors(modality)
-    if not takes_history(modality):
-        net.ridge.history = ()
+    net.ridge.for_modality(modality)
     hist = b["body_pos_history"] if net.ridge.uses_history() else None
     net.ridge.fit("shirt", b["body_pos"], b["target_pos"], b["mask"][0], b["template_pos"][0], hist)
 

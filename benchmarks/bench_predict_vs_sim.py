@@ -30,7 +30,6 @@ def _predictor(a, ds):
     fusion = FusionConfig.preset(a.fusion)
     if a.run:
         return GarmentPredictor(a.run, a.data, fusion), f"trained run {a.run}"
-    from skinfree.model.linear_base import anchors, takes_history
     from skinfree.model.network import TransferNet
     from skinfree.model.predictor import TransferPredictor
     from skinfree.render.encoding import PositionEncoding
@@ -52,10 +51,8 @@ def _predictor(a, ds):
         if net.ridge is not None:
             # untrained: a ridge base fitted to noise over every pixel costs at least what a real one does
             # (a real base reads only the body's pixels)
-            net.ridge.anchor = net.ridge.anchor and anchors(modality)
+            net.ridge.for_modality(modality)
             g = torch.Generator().manual_seed(0)
-            if not takes_history(modality):
-                net.ridge.history = ()
             for name in ds.template_names:
                 shape = (max(4, cfg.model.base_components + 1), 2, 3, size, size)
                 hist = (torch.rand(shape[0], len(net.ridge.history), *shape[1:], generator=g)
@@ -73,8 +70,9 @@ def _history(gp, garment: str, img: dict) -> dict | None:
     lags = gp.lags(garment)
     if not lags:
         return None
-    frames = torch.arange(img["body_pos"].shape[0])
-    return {"pos": torch.stack([img["body_pos"][(frames - lag).clamp(min=0)] for lag in lags], 1)}
+    from skinfree.model.linear_base import earlier_frames
+
+    return {"pos": earlier_frames(img["body_pos"], torch.arange(img["body_pos"].shape[0]), lags)}
 
 
 def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> tuple[float, float]:

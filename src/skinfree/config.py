@@ -134,14 +134,17 @@ def _pop_key(data: dict, key: str) -> tuple[bool, Any]:
     return (True, data.pop(last)) if last in data else (False, None)
 
 
-def move_keys(cls: Any, data: dict, where: str = "config") -> dict:
-    """A copy of nested dict ``data`` with the settings ``cls.MOVED_KEYS`` names under their new keys.
+def move_keys(cls: Any, data: dict, where: str = "config", *, back: bool = False) -> dict:
+    """A copy of nested dict ``data`` with the settings ``cls.MOVED_KEYS`` names under their new keys (``back``:
+    under their old keys, the layout earlier runs were recorded in).
 
     Raises:
         SkinfreeError: ``data`` holds a setting under both its old and its new key.
     """
     data = copy.deepcopy(data)
     for old, new in _moved(cls).items():
+        if back:
+            old, new = new, old
         found, value = _pop_key(data, old)
         if not found:
             continue

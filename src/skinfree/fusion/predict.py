@@ -18,6 +18,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.fusion.fuse import DEFAULT_PRESET, Fuser, FusionConfig
 from skinfree.geometry.frames import from_body_frame, to_body_frame
 from skinfree.io import read_json
+from skinfree.model.linear_base import earlier_frames
 from skinfree.model.predictor import TransferPredictor
 from skinfree.render.encoding import PositionEncoding, decode_normals
 from skinfree.render.image_dataset import RenderCache
@@ -97,8 +98,7 @@ class GarmentPredictor:
         timg = self.cache.template_images(template)
         frames = torch.arange(body_vertices.shape[0]) if frames is None else torch.as_tensor(frames).long()
         lags = self.lags(template)
-        history = None if not lags else {"pos": torch.stack(
-            [bimg["body_pos"][(frames - lag).clamp(min=0)] for lag in lags], 1)}
+        history = {"pos": earlier_frames(bimg["body_pos"], frames, lags)} if lags else None
         out = self.net.predict(template, {"pos": timg["template_pos"], "nrm": timg["template_nrm"]},
                                {"pos": bimg["body_pos"][frames], "nrm": bimg["body_nrm"][frames]}, history)
         for m, img in out.items():

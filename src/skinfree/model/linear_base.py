@@ -65,6 +65,12 @@ def kernel_features(z: torch.Tensor, lagged: list[torch.Tensor]) -> torch.Tensor
     return torch.cat([z, *(z - zl for zl in lagged)], 1) if lagged else z
 
 
+def earlier_frames(images: torch.Tensor, frames: torch.Tensor, lags: Iterable[int]) -> torch.Tensor:
+    """(F, L, ...) ``images[frames - lag]`` of consecutive frames ``images`` (T, ...) for each of the L ``lags``,
+    frame 0 where a lag reaches before it (as training items are built)."""
+    return torch.stack([images[(frames - lag).clamp(min=0)] for lag in lags], 1)
+
+
 def takes_history(modality: str) -> bool:
     """Whether ``model.base_history`` reaches the base of this modality: positions only, like the anchor."""
     return modality == "pos"
@@ -139,6 +145,13 @@ class RidgeBase(nn.Module):
                 name = k[len(prefix):]
                 if not hasattr(self, name):
                     self.register_buffer(name, torch.empty(v.shape, dtype=v.dtype))
+
+    def for_modality(self, modality: str) -> "RidgeBase":
+        """Keep what this modality's base uses (the anchor and the history serve positions only); returns self."""
+        self.anchor = self.anchor and anchors(modality)
+        if not takes_history(modality):
+            self.history = ()
+        return self
 
     def uses_history(self) -> bool:
         """Whether :meth:`fit` and :meth:`forward` take the body images of earlier frames."""
@@ -285,7 +298,7 @@ class RidgeBase(nn.Module):
             z = (x - p["mean_x"]) @ p["basis"]
             y = z @ p["weight"] + p["mean_y"]
             if "kernel_alpha" in p:
-                lags = tuple(int(v) for v in p["kernel_lags"].tolist()) if "kernel_lags" in p else ()
+                lags = self.lags(g)
                 lagged = []
                 if lags:
                     h = self._check_history(g, history, body, lags)[idx]

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar, Literal
 
-from skinfree.config import apply_overrides, config_from_dict, config_to_dict, load_config
+from skinfree.config import apply_overrides, config_from_dict, config_to_dict, load_config, move_keys
 from skinfree.errors import SkinfreeError
 from skinfree.model.config import ModelConfig, cpu_model_config
 from skinfree.render.cameras import FOV_DEG, MARGIN
@@ -172,11 +172,7 @@ def identity_dict(cfg: TrainConfig) -> dict:
     :data:`INERT_UNLESS`, have no effect, and with the settings of ``TrainConfig.MOVED_KEYS`` at their old
     keys (for digests and for comparing a saved run with a config: neither changes when a setting is added
     or moved)."""
-    d = config_to_dict(cfg)
-    for old, new in TrainConfig.MOVED_KEYS.items():
-        src, src_last = _node(d, new)
-        dst, dst_last = _node(d, old)
-        dst[dst_last] = src.pop(src_last)
+    d = move_keys(TrainConfig, config_to_dict(cfg), back=True)
 
     def get(key: str):
         node, last = _node(d, key)

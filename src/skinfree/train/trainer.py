@@ -24,7 +24,6 @@ from torch.utils.data import DataLoader, Dataset
 
 from skinfree.config import apply_overrides, config_from_dict, config_to_dict, read_config, save_config
 from skinfree.errors import SkinfreeError
-from skinfree.model.linear_base import anchors, takes_history
 from skinfree.model.loss import masked_l1, masked_mae_sums
 from skinfree.model.network import MODALITIES, TransferNet, predict_views
 from skinfree.train.checkpoint import has_checkpoint, load_checkpoint, load_weights_into, save_checkpoint
@@ -225,9 +224,7 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
     for i, it in enumerate(items):
         groups.setdefault(str(it["template"]), []).append(i)
     out = {}
-    net.ridge.anchor = net.ridge.anchor and anchors(modality)  # type: ignore[union-attr]
-    if not takes_history(modality):
-        net.ridge.history = ()  # type: ignore[union-attr]
+    net.ridge.for_modality(modality)  # type: ignore[union-attr]
     hkey = history_key(modality)
     for g, idx in groups.items():
         body = torch.stack([items[i][f"body_{modality}"] for i in idx]).float()
