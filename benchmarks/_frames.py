@@ -7,11 +7,13 @@ import numpy as np
 import torch
 
 
-def stack_frames(data: str, split: str, garment: str, image_size: int, every: int = 1) -> dict:
+def stack_frames(data: str, split: str, garment: str, image_size: int, every: int = 1,
+                 history: tuple[int, ...] = ()) -> dict:
     """Every ``every``-th frame of ``split`` of ``garment``: ``template_pos``, ``body_pos``, ``target_pos``
     (F, V, 3, H, W) float64 encoded images, ``clip`` (F,) clip ids, ``frame`` (F,) frame numbers, ``mocap``
     (F,) bool (``@`` in the clip id), ``mask`` (V, 1, H, W) the garment's silhouette and ``mm`` the millimetres
-    per image unit.
+    per image unit; with ``history`` (lags in frames) also ``body_pos_history`` (F, L, V, 3, H, W), the body
+    images those frames before (as ``model.base_history`` takes them).
 
     Raises:
         SkinfreeError: the split holds no frame of the garment.
@@ -19,11 +21,12 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     from skinfree.errors import SkinfreeError
     from skinfree.render.image_dataset import FrameImageDataset
 
-    ds = FrameImageDataset(data, split, image_size, templates=[garment])
+    ds = FrameImageDataset(data, split, image_size, templates=[garment], history=history)
     if len(ds) == 0:
         raise SkinfreeError(f"{data} has no {split} frames of garment {garment!r}")
     items = [ds[i] for i in range(0, len(ds), max(1, every))]
-    out = {k: torch.stack([it[k] for it in items]).double() for k in ("template_pos", "body_pos", "target_pos")}
+    keys = ("template_pos", "body_pos", "target_pos") + (("body_pos_history",) if history else ())
+    out = {k: torch.stack([it[k] for it in items]).double() for k in keys}
     out["clip"] = np.array([it["clip_id"] for it in items])
     out["frame"] = np.array([int(it["frame"]) for it in items])
     out["mocap"] = torch.tensor(["@" in c for c in out["clip"]])

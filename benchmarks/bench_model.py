@@ -6,6 +6,7 @@ fp32 matmul rate measured in the same run, on the same thread count.
 
     .venv/bin/python benchmarks/bench_model.py            # CPU default and paper configs
     .venv/bin/python benchmarks/bench_model.py --config cpu --threads 2
+    .venv/bin/python benchmarks/bench_model.py --config cpu --compile   # + torch.compile (inductor, frozen weights)
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def fit_base(net, b: dict, modality: str) -> None:
     net.ridge.fit("shirt", b["body_pos"], b["target_pos"], b["mask"][0], b["template_pos"][0], hist)
 
 
-def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
+def bench(name: str, steps: int, frames: int, batch_size: int | None, compile_nets: bool = False) -> dict:
     cfg = make_train_config(name)
     bs = batch_size or cfg.batch_size
     torch.manual_seed(0)
@@ -108,7 +109,24 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None) -> dict:
     for _ in range(reps):
         pr.predict("shirt", tmpl, body, hist)
     ms = (time.perf_counter() - t0) / reps / frames * 1e3
-    return {"config": name, "image": s, "params_M": net.num_parameters() / 1e6,
+    extra = {}
+    if compile_nets:
+        import torch._inductor.config as inductor
+
+        inductor.freezing = True  # weights are constants at inference: prepacked, folded into fused kernels
+        cpr = TransferPredictor({m: torch.compile(n) for m, n in nets.items()}, cfg)
+        t0 = time.perf_counter()
+        cpr.predict("shirt", tmpl, body, hist)
+        extra["compile_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            cpr.predict("shirt", tmpl, body, hist)
+        extra["compiled_ms_frame"] = (time.perf_counter() - t0) / reps / frames * 1e3
+        t0 = time.perf_counter()
+        for _ in range(reps):  # eager again, so drift shows
+            pr.predict("shirt", tmpl, body, hist)
+        extra["eager_again_ms_frame"] = (time.perf_counter() - t0) / reps / frames * 1e3
+    return {**extra, "config": name, "image": s, "params_M": net.num_parameters() / 1e6,
             "trainable_M": net.num_parameters(True) / 1e6, "enc_gflop_view": f_enc / 1e9,
             "gflop_frame": f_frame / 1e9, "train_batch": bs, "train_gflop_step": ft / 1e9,
             "train_sps": train_sps, "train_gflops": ft / dt / 1e9, "infer_ms_frame": ms,
@@ -120,6 +138,8 @@ def main() -> None:
     ap.add_argument("--config", action="append", help="cpu / paper / a YAML file (repeatable)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=5, help="timed training steps (CPU config)")
+    ap.add_argument("--compile", action="store_true",
+                    help="also time inference through torch.compile (inductor, frozen weights)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     import logging
@@ -130,7 +150,8 @@ def main() -> None:
     rows = []
     for name in args.config or ["cpu", "paper"]:
         big = name == "paper"
-        rows.append(bench(name, steps=1 if big else args.steps, frames=2 if big else 16, batch_size=2 if big else None))
+        rows.append(bench(name, steps=1 if big else args.steps, frames=2 if big else 16, batch_size=2 if big else None,
+                          compile_nets=args.compile))
     mm2 = matmul_gflops(seconds=1.0)  # the machine is shared: measure again and keep the mean
     mm = (mm + mm2) / 2
     for r in rows:
@@ -139,6 +160,9 @@ def main() -> None:
         print(f"  inference: {r['gflop_frame']:.2f} GFLOP/frame (2 views x f_p, f_n; template cached), "
               f"{r['infer_ms_frame']:.1f} ms/frame, {r['infer_gflops']:.1f} GFLOP/s = "
               f"{r['infer_gflops'] / mm:.2f} x matmul rate")
+        if "compiled_ms_frame" in r:
+            print(f"  torch.compile: {r['compiled_ms_frame']:.1f} ms/frame after {r['compile_s']:.0f} s of compilation "
+                  f"(eager {r['infer_ms_frame']:.1f}, again {r['eager_again_ms_frame']:.1f})")
         print(f"  training (one network, batch {r['train_batch']}): {r['train_sps']:.2f} samples/s, "
               f"{r['train_gflop_step']:.1f} GFLOP/step, {r['train_gflops']:.1f} GFLOP/s = "
               f"{r['train_gflops'] / mm:.2f} x matmul rate")

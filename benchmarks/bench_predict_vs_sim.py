@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_predict_vs_sim.py --data runs/demo/data --garment tshirt [--frames 30]
         [--run runs/demo/run] [--fusion fast] [--motion 131_01_walk@4.5-6.5] [--threads N] [--batch 16]
-        [--sweep 1 4]
+        [--sweep 1 4] [--precision bf16]
 
 Simulates the clip with newton (the dataset's simulation settings, after a kernel warm-up) and predicts
 it (body, render, networks, fusion, timed apart). With ``--run`` the run's trained networks are used;
@@ -29,7 +29,7 @@ def _predictor(a, ds):
 
     fusion = FusionConfig.preset(a.fusion)
     if a.run:
-        return GarmentPredictor(a.run, a.data, fusion), f"trained run {a.run}"
+        return GarmentPredictor(a.run, a.data, fusion, precision=a.precision), f"trained run {a.run}"
     from skinfree.model.network import TransferNet
     from skinfree.model.predictor import TransferPredictor
     from skinfree.render.encoding import PositionEncoding
@@ -59,7 +59,7 @@ def _predictor(a, ds):
                         if net.ridge.uses_history() else None)
                 net.ridge.fit(name, torch.rand(shape, generator=g), torch.rand(shape, generator=g),
                               torch.ones(2, 1, size, size), torch.rand(shape[1:], generator=g), hist)
-    gp.net = TransferPredictor(nets, cfg)
+    gp.net = TransferPredictor(nets, cfg, precision=a.precision)
     gp.templates = ds.template_names
     base = f", ridge base ({cfg.model.base_components} components, fitted to noise)" if cfg.model.base == "ridge" else ""
     return gp, f"untrained {a.config} networks at {size} px{base}"
@@ -75,9 +75,10 @@ def _history(gp, garment: str, img: dict) -> dict | None:
     return {"pos": earlier_frames(img["body_pos"], torch.arange(img["body_pos"].shape[0]), lags)}
 
 
-def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> tuple[float, float]:
-    """(GFLOP per frame of both networks, measured fp32 matmul GFLOP/s): the FLOP floor of the networks is
-    their FLOPs at the machine's matmul throughput."""
+def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch, precision: str = "fp32"
+                   ) -> tuple[float, float]:
+    """(GFLOP per frame of both networks, measured matmul GFLOP/s at ``precision``): the FLOP floor of the
+    networks is their FLOPs at the machine's matmul throughput."""
     from torch.utils.flop_counter import FlopCounterMode
 
     out = body.forward(poses[:batch], trans[:batch], shape)
@@ -87,7 +88,7 @@ def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> t
         gp.net.predict(garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
                        {"pos": img["body_pos"], "nrm": img["body_nrm"]}, _history(gp, garment, img))
     gflop = fc.get_total_flops() / 1e9 / batch
-    x = torch.randn(1024, 1024)
+    x = torch.randn(1024, 1024, dtype=torch.bfloat16 if precision == "bf16" else torch.float32)
     x @ x
     t = time.perf_counter()
     for _ in range(8):
@@ -107,6 +108,8 @@ def main() -> int:
     ap.add_argument("--image-size", type=int, help="image size without --run (default: the config's)")
     ap.add_argument("--fusion", default="fast", help="fusion preset (fast, full, ...)")
     ap.add_argument("--batch", type=int, default=16, help="frames per network/fusion batch")
+    ap.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                    help="the networks' precision (bf16: autocast, the ridge base in fp32)")
     ap.add_argument("--sweep", type=int, nargs="*", default=[], metavar="B",
                     help="also time prediction at these batch sizes (batching measured against --batch)")
     ap.add_argument("--threads", type=int, help="torch threads (default: the cores not already busy)")
@@ -205,13 +208,13 @@ def main() -> int:
         again = per_frame(a.batch)
         print(f"batch {a.batch:3d}: " + ", ".join(f"{k} {1000 * v:.1f}" for k, v in again.items()) + " ms/frame "
               f"(again; first {1000 * sum(per.values()):.1f} ms/frame in all)")
-    floor = _network_floor(gp, a.garment, tmpl_img, body, poses, trans, shape, min(a.batch, a.frames))
+    floor = _network_floor(gp, a.garment, tmpl_img, body, poses, trans, shape, min(a.batch, a.frames), a.precision)
     pred = sum(per.values())
     print(f"simulate: {sim:.3f} s/frame")
     print("predict:  {:.3f} s/frame (".format(pred) + ", ".join(f"{k} {v:.4f}" for k, v in per.items()) + ")")
     gflop, peak = floor
     print(f"networks: {gflop:.2f} GFLOP/frame; floor {1000 * gflop / peak:.1f} ms/frame at this machine's "
-          f"{peak:.0f} GFLOP/s (fp32 matmul, same threads); measured {1000 * per['networks']:.1f} ms/frame = "
+          f"{peak:.0f} GFLOP/s ({a.precision} matmul, same threads); measured {1000 * per['networks']:.1f} ms/frame = "
           f"{per['networks'] * peak / gflop:.2f}x the floor")
     print(f"ratio: {sim / pred:.1f}")
     return 0

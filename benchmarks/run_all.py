@@ -12,8 +12,10 @@ HERE = Path(__file__).resolve().parent
 #: scripts that measure a trained run: they take the demo's (``make demo``) and are skipped without it
 DEMO = HERE.parent / "runs" / "demo"
 NEEDS_DEMO = {
+    "bench_crossfit.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--steps", "100"],
     "bench_error_budget.py": ["--run", str(DEMO / "run")],
     "bench_fusion_modes.py": ["--run", str(DEMO / "run")],
+    "bench_generalisation.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--draws", "2"],
     "bench_kernel_cv.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--weights", "10", "30",
                            "--widths", "0.5", "1", "--components", "32"],
     "bench_linear_bases.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],

@@ -294,3 +294,28 @@ def test_cross_attention_position_code():
         c(torch.randn(1, 9, 32), torch.randn(1, 9, 32))
     with pytest.raises(SkinfreeError, match="divisible by 4"):
         sincos_2d(4, 30)
+
+
+def test_bf16_prediction_keeps_the_ridge_base_in_fp32():
+    torch.manual_seed(0)
+    nets = {"pos": TransferNet(tiny_cfg(base="ridge", base_components=4), 32).eval()}
+    g = torch.Generator().manual_seed(1)
+    body = torch.rand(12, 2, 3, 32, 32, generator=g)
+    target = body * 0.5 + 0.25
+    nets["pos"].ridge.fit("shirt", body, target, torch.ones(2, 1, 32, 32))
+    tmpl = {"pos": images(2, seed=5)}
+    fp32, bf16 = TransferPredictor(nets), TransferPredictor(nets, precision="bf16")
+    # an untrained decoder is zero: bf16 must return the fp32 base bit for bit
+    batch = {"pos": body[:4]}
+    base = fp32.predict("shirt", tmpl, batch)["pos"]
+    out = bf16.predict("shirt", tmpl, batch)["pos"]
+    assert out.dtype == torch.float32 and torch.equal(out, base)
+    # with a residual, the networks run in bf16: close to fp32, not equal
+    torch.nn.init.normal_(nets["pos"].decoder.out.weight, std=0.1)
+    fp32.clear_cache()
+    bf16.clear_cache()
+    a, b = fp32.predict("shirt", tmpl, batch)["pos"], bf16.predict("shirt", tmpl, batch)["pos"]
+    diff = (a - b).abs().max()
+    assert 0 < diff < 0.05 * (a - base).abs().max()
+    with pytest.raises(SkinfreeError, match="unknown precision 'fp16'"):
+        TransferPredictor(nets, precision="fp16")

@@ -477,6 +477,11 @@ def test_a_run_with_history_predicts_clips_the_same_in_any_batch_size(tiny_datas
     whole = gp.predict(tpl, clip.motion.poses, clip.motion.root_translation, batch_size=64).vertices
     pieces = gp.predict(tpl, clip.motion.poses, clip.motion.root_translation, batch_size=3).vertices
     np.testing.assert_allclose(pieces, whole, atol=1e-5)
+    # bf16 networks over the fp32 base, end to end: within a millimetre of fp32
+    half = GarmentPredictor(run, tiny_dataset_dir, precision="bf16")
+    assert half.net.precision == "bf16"
+    lowp = half.predict(tpl, clip.motion.poses, clip.motion.root_translation, batch_size=64).vertices
+    assert np.sqrt(((lowp - whole) ** 2).sum(-1).mean(-1)).max() < 1e-3
 
 
 def test_a_dataset_without_earlier_frames_is_one_line_for_a_base_that_looks_back(tmp_path):

@@ -40,7 +40,8 @@ def _cmd_predict(a: argparse.Namespace) -> int:
     from skinfree.viz.sequence import GarmentSequence
 
     set_threads(a.threads)
-    gp = GarmentPredictor(a.run, a.data, FusionConfig.from_spec(a.fusion, fusion_settings(a.set)))
+    gp = GarmentPredictor(a.run, a.data, FusionConfig.from_spec(a.fusion, fusion_settings(a.set)),
+                          precision=a.precision)
     body = get_body(gp.dataset.manifest.get("body", "anny"))
     from skinfree.pipeline.predict import resolve_motion
 
@@ -160,6 +161,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", metavar="fusion.KEY=VALUE",
                    help="fusion setting override, e.g. fusion.lambda_e=50 (repeatable)")
     p.add_argument("--no-obj", action="store_true", help="write only the sequence .npz")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                   help="the networks' precision: bf16 runs them under bfloat16 autocast (2.5x faster on CPUs with "
+                        "AMX; the ridge base stays fp32); default fp32")
     add_run_arguments(p)
     p.set_defaults(func=_cmd_predict)
 

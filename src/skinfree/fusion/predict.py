@@ -53,16 +53,17 @@ class GarmentPredictor:
         dataset_dir: the dataset the run was trained on (default: the one recorded in the run).
         fusion: fusion settings (paper defaults).
         device: where the networks run.
+        precision: the networks' precision, ``fp32`` or ``bf16`` (:class:`TransferPredictor`).
     """
 
-    def __init__(self, run_dir, dataset_dir=None, fusion=None, device: str = "cpu") -> None:
+    def __init__(self, run_dir, dataset_dir=None, fusion=None, device: str = "cpu", precision: str = "fp32") -> None:
         run = Path(run_dir)
         meta_path = run / RUN_DATA_FILE
         if not meta_path.exists():
             raise SkinfreeError(f"{run} does not record its dataset ({RUN_DATA_FILE}); was it made by skinfree train?")
         meta = read_json(meta_path)
         self.run = run
-        self.net = TransferPredictor(*load_run(run, device), device)
+        self.net = TransferPredictor(*load_run(run, device), device, precision)
         missing = {"pos", "nrm"} - set(self.net.modalities)
         if missing:
             raise SkinfreeError(f"{run} has no trained {sorted(missing)[0]!r} network; train both before predicting")

@@ -3,6 +3,7 @@ features are computed once per garment. Loading a run folder is :func:`skinfree.
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import torch
@@ -21,12 +22,19 @@ class TransferPredictor:
         models: ``{"pos": TransferNet, "nrm": TransferNet}`` (either may be missing).
         config: the run's config (kept for callers: image size, views...).
         device: where the networks run.
+        precision: ``fp32``, or ``bf16``: the networks run under bfloat16 autocast, while the ridge base and
+            the sum base + residual stay in fp32 (bf16's 8 bits would put millimetres of error into positions).
     """
 
-    def __init__(self, models: dict[str, TransferNet], config: Any = None, device: str | torch.device = "cpu"
-                 ) -> None:
+    PRECISIONS = ("fp32", "bf16")
+
+    def __init__(self, models: dict[str, TransferNet], config: Any = None, device: str | torch.device = "cpu",
+                 precision: str = "fp32") -> None:
         if not models:
             raise SkinfreeError("a TransferPredictor needs at least one network")
+        if precision not in self.PRECISIONS:
+            raise SkinfreeError(f"unknown precision {precision!r} (known: {', '.join(self.PRECISIONS)})")
+        self.precision = precision
         self.device = torch.device(device)
         self.models = {m: net.to(self.device).eval() for m, net in models.items()}
         self.config = config
@@ -39,6 +47,11 @@ class TransferPredictor:
     @property
     def image_size(self) -> int:
         return next(iter(self.models.values())).image_size
+
+    def _autocast(self):
+        if self.precision == "bf16":
+            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
 
     def _net(self, modality: str) -> TransferNet:
         if modality not in self.models:
@@ -55,7 +68,8 @@ class TransferPredictor:
         hit = self._cache.get((template, modality))
         if hit is not None and hit[0].shape == images.shape and torch.equal(hit[0], images):
             return hit[1]
-        tok = net.encode_garment(images)
+        with self._autocast():
+            tok = net.encode_garment(images)
         self._cache[(template, modality)] = (images.clone(), tok)
         return tok
 
@@ -93,8 +107,11 @@ class TransferPredictor:
             hist = (history or {}).get(m)
             hist = None if hist is None else hist.to(self.device, torch.float32)
             base = None if net.ridge is None else fold_views(net.ridge([template] * bsz, body, hist))
-            pred = net(fold_views(t_b), fold_views(body), tok_b, None, base)
-            out[m] = unfold_views(pred, views)
+            if base is None:
+                base = fold_views(t_b)
+            with self._autocast():
+                residual = net(fold_views(t_b), fold_views(body), tok_b, None, torch.zeros_like(base))
+            out[m] = unfold_views(base + residual.float(), views)
         return out
 
     @torch.no_grad()
