@@ -1,13 +1,15 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes curve drop ceiling arx] [--draws 6] [--threads N]
+        [--probes where curve drop ceiling arx] [--draws 6] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
 position network adds its residual to) in closed form and prints the test split's image error: the 3D distance
 between predicted and true garment images, mean over garment pixels and frames, mm, procedural / mocap (``@``
 in the clip name) / all.
 
+- ``where``: the error of the base fitted on every training clip, by quarter of the garment's height in the
+  images (top to bottom): where a loose garment's error sits.
 - ``curve``: fitted on random subsets of n training clips (mean of ``--draws``): does more of the same help?
 - ``drop``: without the mocap training clips, and without each procedural kind in turn.
 - ``ceiling``: each test clip predicted from the training clips; from them plus the other test clips; and from
@@ -29,7 +31,7 @@ import torch
 
 from _frames import stack_frames
 
-PROBES = ("curve", "drop", "ceiling", "arx")
+PROBES = ("where", "curve", "drop", "ceiling", "arx")
 
 
 def main() -> int:
@@ -75,14 +77,18 @@ def main() -> int:
     def join(*parts: dict) -> dict:
         return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
 
-    def error(fit: dict, held: dict) -> torch.Tensor:
-        """(F,) image error mm of the held frames under the base fitted on the fit frames."""
+    def pixel_error(fit: dict, held: dict) -> torch.Tensor:
+        """(F, P) error mm at the garment pixels of the held frames under the base fitted on the fit frames."""
         r = base()
         r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"))
         n = len(held["body_pos"])
         pred = torch.cat([r([g] * len(s), held["body_pos"][s], held["body_pos_history"][s] if lags else None)
                           for s in torch.arange(n).split(64)])
-        return (pred - held["target_pos"]).norm(dim=2)[:, pix].mean(1).double() * mm
+        return (pred - held["target_pos"]).norm(dim=2)[:, pix].double() * mm
+
+    def error(fit: dict, held: dict) -> torch.Tensor:
+        """(F,) image error mm of the held frames."""
+        return pixel_error(fit, held).mean(1)
 
     def row(e: torch.Tensor, sel: torch.Tensor | None = None) -> str:
         m = mocap if sel is None else mocap[sel]
@@ -94,9 +100,22 @@ def main() -> int:
     print(f"{g}: {len(clips)} training clips ({len(tr['clip'])} frames), {len(te['clip'])} test frames "
           f"({int(mocap.sum())} mocap); base: kernel weight {cfg.base_kernel:g}, width {cfg.base_kernel_width:g}, "
           f"{cfg.base_components} components, history {list(lags)}; test image error mm procedural / mocap")
-    full = error(take(tr, every), test)
+    per_pixel = pixel_error(take(tr, every), test)
+    full = per_pixel.mean(1)
     print(f"all {len(clips)} training clips: {row(full)}", flush=True)
     rng = np.random.default_rng(0)
+
+    if "where" in a.probes:
+        ys = torch.arange(pix.shape[1]).view(1, -1, 1).expand_as(pix)[pix]  # image row of each garment pixel
+        edges = np.linspace(int(ys.min()), int(ys.max()) + 1, 5).astype(int)
+        print("\nwhere: by quarter of the garment's height in the images, top to bottom: mean mm (share of the error)")
+        for name, sel in (("procedural", ~mocap), ("mocap", mocap)):
+            if not bool(sel.any()):
+                continue
+            e = per_pixel[sel]
+            parts = [f"{float(e[:, q].mean()):.1f} ({100 * float(e[:, q].sum() / e.sum()):.0f} %)"
+                     for q in ((ys >= edges[b]) & (ys < edges[b + 1]) for b in range(4))]
+            print(f"  {name}: " + ", ".join(parts), flush=True)
 
     if "curve" in a.probes:
         print("\ncurve: random subsets of the training clips (mean of draws)")
