@@ -9,8 +9,9 @@ Over the anchored kernel ridge of ``model.base_kernel`` (weight), ``model.base_k
 ``--every``-th frame); the mean image error in mm over the folds is the validation figure. ``--whiten`` adds
 Gaussians on standardised components. For each setting the held-out test split's error (procedural / mocap,
 ``@`` in the clip name) is printed beside it, so one sees whether validation picks what the test would have.
-``--history L..`` adds a probe that is not a setting: the Gaussian part also sees the body components'
-differences to L frames before (beside the current frame; test split only, no validation).
+``--history L..`` adds a probe of the lags ``model.base_history`` takes: the Gaussian part also sees the body
+components' differences to L frames before (beside the current frame), validated the same way; run it once per
+set of lags to compare them.
 Rows are sorted by validation error; the last line names the validation pick and the default's row.
 """
 
@@ -123,10 +124,14 @@ def main() -> int:
         print("error: leave-one-clip-out needs at least 2 training clips", file=sys.stderr)
         return 2
     folds: dict = {}
+    hfolds: dict = {}
     for i, c in enumerate(clips):
         held = tr["clip"] == c
         for key, e in evaluate(rows(tr, every & ~held), rows(tr, every & held)).items():
             folds.setdefault(key, []).append(float(e.mean()))
+        if a.history:
+            for key, e in evaluate(rows(tr, every & ~held), rows(tr, every & held), tuple(a.history)).items():
+                hfolds.setdefault(key, []).append(float(e.mean()))
         print(f"fold {i + 1}/{len(clips)}: {c}", file=sys.stderr, flush=True)
     mocap = torch.from_numpy(np.array(["@" in c for c in te["clip"]]))
     alltest = np.ones(len(te["clip"]), bool)
@@ -147,11 +152,13 @@ def main() -> int:
               f"{split_err(test[key])} |")
     if a.history:
         hist = evaluate(rows(tr, every), rows(te, alltest), tuple(a.history))
-        print(f"\nprobe: the Gaussian part also sees the differences to {a.history} frames before (test only)")
-        for key in sorted(hist, key=lambda key: float(hist[key].mean())):
+        print(f"\nprobe: the Gaussian part also sees the differences to {a.history} frames before; validation "
+              f"with / without, then test with / without")
+        for key in sorted(hist, key=lambda key: np.mean(hfolds[key])):
             k, white, width, weight = key
-            print(f"  k={k} whitened={'yes' if white else 'no'} width={width:g} weight={weight:g}: "
-                  f"{split_err(hist[key])} (without: {split_err(test[key])})")
+            print(f"  k={k} whitened={'yes' if white else 'no'} width={width:g} weight={weight:g}: validation "
+                  f"{np.mean(hfolds[key]):.2f} / {np.mean(folds[key]):.2f}; test {split_err(hist[key])} / "
+                  f"{split_err(test[key])}")
     pick = order[0]
     dkey = (default.base_components, False, default.base_kernel_width, default.base_kernel)
     dtxt = f"{split_err(test[dkey])}, validation {np.mean(folds[dkey]):.2f}" if dkey in test else "not in the grid"
