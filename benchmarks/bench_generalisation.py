@@ -66,10 +66,6 @@ def main() -> int:
     clips = np.array(sorted(set(tr["clip"])))
     mocap = te["mocap"]
 
-    def base() -> RidgeBase:
-        return RidgeBase(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill,
-                         cfg.base_kernel, cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history)
-
     def take(d: dict, sel: np.ndarray) -> dict:
         idx = torch.from_numpy(np.nonzero(sel)[0])
         return {k: d[k][idx].float() for k in ("body_pos", "target_pos") + (("body_pos_history",) if lags else ())}
@@ -79,7 +75,7 @@ def main() -> int:
 
     def pixel_error(fit: dict, held: dict) -> torch.Tensor:
         """(F, P) error mm at the garment pixels of the held frames under the base fitted on the fit frames."""
-        r = base()
+        r = RidgeBase.from_config(cfg)
         r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"))
         n = len(held["body_pos"])
         pred = torch.cat([r([g] * len(s), held["body_pos"][s], held["body_pos_history"][s] if lags else None)
@@ -96,11 +92,11 @@ def main() -> int:
         return f"{parts[0]} / {parts[1]} (all {float(e.mean()):.2f})"
 
     test = take(te, np.ones(len(te["clip"]), bool))
-    every = np.ones(len(tr["clip"]), bool)
+    train = take(tr, np.ones(len(tr["clip"]), bool))
     print(f"{g}: {len(clips)} training clips ({len(tr['clip'])} frames), {len(te['clip'])} test frames "
           f"({int(mocap.sum())} mocap); base: kernel weight {cfg.base_kernel:g}, width {cfg.base_kernel_width:g}, "
           f"{cfg.base_components} components, history {list(lags)}; test image error mm procedural / mocap")
-    per_pixel = pixel_error(take(tr, every), test)
+    per_pixel = pixel_error(train, test)
     full = per_pixel.mean(1)
     print(f"all {len(clips)} training clips: {row(full)}", flush=True)
     rng = np.random.default_rng(0)
@@ -143,8 +139,7 @@ def main() -> int:
         for c in sorted(set(te["clip"])):
             held = te["clip"] == c
             hsel = torch.from_numpy(held)
-            fits = [take(tr, every), join(take(tr, every), take(te, second & ~held)),
-                    join(take(tr, every), take(te, second))]
+            fits = [train, join(train, take(te, second & ~held)), join(train, take(te, second))]
             e = [float(error(f, take(te, held)).mean()) for f in fits]
             print(f"  {c}{' (mocap)' if bool(mocap[hsel][0]) else ''}: {e[0]:.2f} / {e[1]:.2f} / {e[2]:.2f}",
                   flush=True)

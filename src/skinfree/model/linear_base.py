@@ -41,12 +41,15 @@ dress 38.2 -> 37.4, skirt 27.9 -> 27.2, pants 31.5 -> 30.6, t-shirt 16.9 -> 16.7
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import TYPE_CHECKING, Iterable
 
 import torch
 from torch import nn
 
 from skinfree.errors import SkinfreeError
+
+if TYPE_CHECKING:
+    from skinfree.model.config import ModelConfig
 
 _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
            "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out", "kernel_lags")
@@ -124,6 +127,12 @@ class RidgeBase(nn.Module):
         self.kernel = float(kernel)
         self.kernel_width = float(kernel_width)
         self.kernel_rank = int(kernel_rank)
+
+    @classmethod
+    def from_config(cls, cfg: ModelConfig) -> RidgeBase:
+        """An unfitted base with the ``model.base_*`` settings of ``cfg``."""
+        return cls(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill, cfg.base_kernel,
+                   cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:

@@ -46,10 +46,7 @@ class TransferNet(nn.Module):
         self.refine = Refiner(dim, cfg.refine.num_blocks, cfg.refine.num_heads, cfg.refine.mlp_ratio,
                               cfg.refine.body_attention, grid if cfg.refine.cross_pos else 0)
         self.decoder = Decoder(dim, grid, stride, cfg.decoder)
-        self.ridge: RidgeBase | None = (RidgeBase(cfg.base_components, cfg.base_lambda, cfg.base_anchor,
-                                                     cfg.base_anchor_fill, cfg.base_kernel,
-                                                     cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history)
-                                          if cfg.base == "ridge" else None)
+        self.ridge: RidgeBase | None = RidgeBase.from_config(cfg) if cfg.base == "ridge" else None
 
     def check_images(self, x: torch.Tensor, name: str) -> None:
         """Raise :class:`SkinfreeError` unless ``x`` is (N, 3, S, S) with S the network's image size."""

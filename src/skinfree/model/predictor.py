@@ -107,11 +107,9 @@ class TransferPredictor:
             hist = (history or {}).get(m)
             hist = None if hist is None else hist.to(self.device, torch.float32)
             base = None if net.ridge is None else fold_views(net.ridge([template] * bsz, body, hist))
-            if base is None:
-                base = fold_views(t_b)
-            with self._autocast():
-                residual = net(fold_views(t_b), fold_views(body), tok_b, None, torch.zeros_like(base))
-            out[m] = unfold_views(base + residual.float(), views)
+            with self._autocast():  # base + residual: an fp32 base plus a bf16 residual adds in fp32
+                pred = net(fold_views(t_b), fold_views(body), tok_b, None, base)
+            out[m] = unfold_views(pred.float(), views)
         return out
 
     @torch.no_grad()
