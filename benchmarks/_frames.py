@@ -8,12 +8,13 @@ import torch
 
 
 def stack_frames(data: str, split: str, garment: str, image_size: int, every: int = 1,
-                 history: tuple[int, ...] = ()) -> dict:
+                 history: tuple[int, ...] = (), encoding=None) -> dict:
     """Every ``every``-th frame of ``split`` of ``garment``: ``template_pos``, ``body_pos``, ``target_pos``
     (F, V, 3, H, W) float64 encoded images, ``clip`` (F,) clip ids, ``frame`` (F,) frame numbers, ``mocap``
     (F,) bool (``@`` in the clip id), ``mask`` (V, 1, H, W) the garment's silhouette and ``mm`` the millimetres
     per image unit; with ``history`` (lags in frames) also ``body_pos_history`` (F, L, V, 3, H, W), the body
-    images those frames before (as ``model.base_history`` takes them).
+    images those frames before (as ``model.base_history`` takes them). ``encoding``: another dataset's
+    position encoding (default: this one's), returned as ``encoding``.
 
     Raises:
         SkinfreeError: the split holds no frame of the garment.
@@ -21,7 +22,7 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     from skinfree.errors import SkinfreeError
     from skinfree.render.image_dataset import FrameImageDataset
 
-    ds = FrameImageDataset(data, split, image_size, templates=[garment], history=history)
+    ds = FrameImageDataset(data, split, image_size, templates=[garment], history=history, encoding=encoding)
     if len(ds) == 0:
         raise SkinfreeError(f"{data} has no {split} frames of garment {garment!r}")
     items = [ds[i] for i in range(0, len(ds), max(1, every))]
@@ -32,4 +33,5 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     out["mocap"] = torch.tensor(["@" in c for c in out["clip"]])
     out["mask"] = items[0]["mask"]
     out["mm"] = float(np.asarray(ds.cache.encoding().scale).reshape(-1)[0]) * 1000
+    out["encoding"] = ds.cache.encoding()
     return out

@@ -1,7 +1,7 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes where curve drop ceiling arx] [--draws 6] [--threads N]
+        [--probes where curve drop ceiling arx root extra] [--draws 6] [--extra-train DATASET] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
 position network adds its residual to) in closed form and prints the test split's image error: the 3D distance
@@ -19,6 +19,13 @@ in the clip name) / all.
   with teacher forcing and rolled out over each test clip from the static ridge's first frame, against that
   static ridge on the same components (anchor as the base's; no kernel): a learned temporal model in its
   simplest form.
+- ``root``: the root's motion, which the body-frame images leave out: how the test error follows the root's
+  tilt, speed, acceleration and spin frame by frame, and the base given them as extra inputs (gravity in the
+  body frame; the root's velocity, acceleration and spin over the history lags, each standardised to the
+  components' mean spread) in its linear part, its Gaussian part or both.
+- ``extra`` (with ``--extra-train``): the base fitted with the training clips of another dataset added (built
+  on this dataset's templates, e.g. ``data generate --garment G --train-motion travel_00 ...`` after copying
+  its ``templates/G.npz`` in), on this test split and on the other dataset's own test clips.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ import torch
 
 from _frames import stack_frames
 
-PROBES = ("where", "curve", "drop", "ceiling", "arx")
+PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "extra")
 
 
 def main() -> int:
@@ -40,8 +47,14 @@ def main() -> int:
     ap.add_argument("--garment", required=True)
     ap.add_argument("--probes", nargs="+", choices=PROBES, default=list(PROBES))
     ap.add_argument("--draws", type=int, default=6, help="random clip subsets per size (curve)")
+    ap.add_argument("--extra-train", help="a dataset on the same templates whose training clips the extra probe adds")
     ap.add_argument("--threads", type=int)
     a = ap.parse_args()
+    if "extra" in a.probes and not a.extra_train:
+        if a.probes != list(PROBES):
+            print("the extra probe needs --extra-train DATASET", file=sys.stderr)
+            return 2
+        a.probes.remove("extra")
 
     from skinfree.errors import SkinfreeError
     from skinfree.model.config import cpu_model_config
@@ -146,7 +159,132 @@ def main() -> int:
 
     if "arx" in a.probes:
         arx(tr, te, mask, mm, pix, mocap, g, row)
+
+    if "root" in a.probes:
+        root(a.data, cfg, tr, te, mask, mm, pix, mocap, g, row, full)
+
+    if "extra" in a.probes:
+        try:
+            xtr = stack_frames(a.extra_train, "train", g, 64, history=lags, encoding=tr["encoding"])
+            xte = stack_frames(a.extra_train, "test", g, 64, history=lags, encoding=tr["encoding"])
+        except SkinfreeError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if not (torch.equal(xtr["template_pos"][0], tr["template_pos"][0]) and torch.equal(xtr["mask"], tr["mask"])):
+            print(f"error: {a.extra_train} holds another {g!r} template (copy {a.data}/templates/{g}.npz there "
+                  f"before simulating)", file=sys.stderr)
+            return 2
+        xclips = sorted(set(xtr["clip"]))
+        more = join(train, take(xtr, np.ones(len(xtr["clip"]), bool)))
+        x_test = take(xte, np.ones(len(xte["clip"]), bool))
+        print(f"\nextra: + the {len(xclips)} training clips of {a.extra_train} ({', '.join(xclips)})")
+        print(f"  test: {row(full)} -> {row(error(more, test))}")
+        print(f"  its test clips ({', '.join(sorted(set(xte['clip'])))}): {float(error(train, x_test).mean()):.2f} -> "
+              f"{float(error(more, x_test).mean()):.2f}", flush=True)
     return 0
+
+
+def root_motion(data: str, clips, lags: tuple[int, ...]) -> dict:
+    """clip -> {feature: (T, 3)}: gravity's direction in the body frame (``grav``), and for each lag l the root's
+    velocity ``vel{l}`` (m/s), acceleration ``acc{l}`` (m/s^2) and spin ``spin{l}`` (rad/s) over the last l
+    frames, all in the body frame of the current frame (the clip's first frame where there are fewer)."""
+    from scipy.spatial.transform import Rotation
+
+    from skinfree.data.dataset import GarmentDataset
+
+    ds = GarmentDataset(data)
+    out = {}
+    for c in sorted(set(clips)):
+        clip = ds.load_clip(c)
+        rt = ds.pose_body(clip).root_transform.double()
+        r, p, fps = rt[:, :3, :3], rt[:, :3, 3], float(clip.motion.fps)
+        t = torch.arange(len(p))
+        f = {"grav": torch.einsum("tji,j->ti", r, torch.tensor([0.0, 0.0, -1.0], dtype=r.dtype))}  # z is up
+        for lag in lags:
+            q, q2 = (t - lag).clamp(min=0), (t - 2 * lag).clamp(min=0)
+            f[f"vel{lag}"] = torch.einsum("tji,tj->ti", r, p - p[q]) * fps / lag
+            f[f"acc{lag}"] = torch.einsum("tji,tj->ti", r, p - 2 * p[q] + p[q2]) * (fps / lag) ** 2
+            turn = Rotation.from_matrix((r.transpose(1, 2) @ r[q]).numpy()).as_rotvec()
+            f[f"spin{lag}"] = torch.from_numpy(turn) * fps / lag
+        out[c] = f
+    return out
+
+
+def root(data: str, cfg, tr: dict, te: dict, mask: torch.Tensor, mm: float, pix: torch.Tensor, mocap: torch.Tensor,
+         g: str, row, full: torch.Tensor) -> None:
+    """The root probe (see the module docstring); prints correlations, then one line per input set."""
+    from skinfree.model.linear_base import RidgeBase, _rbf, kernel_features
+
+    lags = tuple(cfg.history_lags())
+    motion = root_motion(data, list(tr["clip"]) + list(te["clip"]), lags)
+
+    def feats(d: dict, names: list[str]) -> torch.Tensor:
+        return torch.stack([torch.cat([motion[c][n][k] for n in names]) for c, k in zip(d["clip"], d["frame"])])
+
+    print("\nroot: the root's motion (the body-frame images leave it out)")
+    f_te = feats(te, ["grav", f"vel{lags[0]}", f"acc{lags[0]}", f"spin{lags[0]}"])
+    tilt = torch.rad2deg(torch.arccos((-f_te[:, 2]).clamp(-1, 1)))
+    for name, d in (("training", tr), ("test", te)):
+        ft = feats(d, ["grav", f"vel{lags[0]}"])
+        tl = torch.rad2deg(torch.arccos((-ft[:, 2]).clamp(-1, 1)))
+        moving = sorted({c for c, x in zip(d["clip"], tl.tolist()) if x > 1e-3})
+        print(f"  {name} clips whose root tilts: {len(moving)} of {len(set(d['clip']))}; tilt mean / max over their frames "
+              f"{float(tl[tl > 1e-3].mean()) if moving else 0:.1f} / {float(tl.max()):.1f} degrees")
+    for c in sorted(set(te["clip"][mocap.numpy()])):
+        sel = torch.from_numpy(te["clip"] == c)
+        cs = [np.corrcoef(q[sel].numpy(), full[sel].numpy())[0, 1]
+              for q in (tilt, f_te[:, 3:6].norm(dim=1), f_te[:, 6:9].norm(dim=1), f_te[:, 9:12].norm(dim=1))]
+        print(f"  {c}: tilt mean {float(tilt[sel].mean()):.1f} degrees, speed {float(f_te[sel, 3:6].norm(dim=1).mean()):.2f} "
+              f"m/s; correlation of the frame's error with tilt / speed / acceleration / spin "
+              + " / ".join(f"{x:+.2f}" for x in cs))
+
+    # the base's own fit (PCA, anchor), then its kernel solve with the root features appended
+    r = RidgeBase.from_config(cfg)
+    r.fit(g, tr["body_pos"].float(), tr["target_pos"].float(), mask, tr["template_pos"][0].float(),
+          tr["body_pos_history"].float())
+    p = {f: getattr(r, r._key(g, f)).double() for f in ("mean_x", "basis", "anchor_mask", "anchor_const")}
+    xi, yi, ai = (getattr(r, r._key(g, f)) for f in ("x_index", "y_index", "anchor_index"))
+
+    def prep(d: dict):
+        n = len(d["body_pos"])
+        flat = d["body_pos"].reshape(n, -1)
+        z = (flat[:, xi] - p["mean_x"]) @ p["basis"]
+        lagged = [(d["body_pos_history"][:, j].reshape(n, -1)[:, xi] - p["mean_x"]) @ p["basis"]
+                  for j in range(len(lags))]
+        anchor = p["anchor_mask"] * flat[:, ai] + p["anchor_const"]
+        return z, kernel_features(z, lagged), anchor, d["target_pos"].reshape(n, -1)[:, yi]
+
+    z, zk, anc, y = prep(tr)
+    zt, zkt, anct, yt = prep(te)
+    ym = (y - anc).mean(0)
+    spread = float(z.std(0).mean())
+    reg = cfg.base_lambda * float((z * z).sum(0).mean())
+    c = cfg.base_kernel * float((z * z).sum(1).mean())
+
+    def solve(e: torch.Tensor, et: torch.Tensor, w_lin: float, w_kern: float) -> torch.Tensor:
+        lin, lint = torch.cat([z, w_lin * e], 1), torch.cat([zt, w_lin * et], 1)
+        ker, kert = torch.cat([zk, w_kern * e], 1), torch.cat([zkt, w_kern * et], 1)
+        d2 = torch.cdist(ker, ker).square()
+        scale = torch.tensor(1.0 / (cfg.base_kernel_width * float(d2[d2 > 0].median())), dtype=z.dtype)
+        alpha = torch.linalg.solve(lin @ lin.T + c * _rbf(ker, ker, scale) + reg * torch.eye(len(z), dtype=z.dtype),
+                                   y - anc - ym)
+        pred = lint @ (lin.T @ alpha) + c * _rbf(kert, ker, scale) @ alpha + ym + anct
+        err = torch.zeros(len(yt), te["target_pos"][0].numel(), dtype=z.dtype)
+        err[:, yi] = pred - yt
+        return err.reshape(te["target_pos"].shape).norm(dim=2)[:, pix].mean(1) * mm
+
+    none, none_t = torch.zeros(len(z), 0, dtype=z.dtype), torch.zeros(len(zt), 0, dtype=z.dtype)
+    print(f"  the base's own solve without them: {row(solve(none, none_t, 0, 0))}")
+    groups = {"gravity": ["grav"], "acceleration": [f"acc{l}" for l in lags],
+              "gravity + acceleration": ["grav"] + [f"acc{l}" for l in lags],
+              "all": ["grav"] + [f"{k}{l}" for k in ("vel", "acc", "spin") for l in lags]}
+    for name, names in groups.items():
+        e, et = feats(tr, names), feats(te, names)
+        sd = e.std(0)
+        sd[sd < 1e-9] = 1.0
+        e, et = e / sd * spread, et / sd * spread
+        for w_lin, w_kern, where in ((1, 0, "linear part"), (0, 1, "Gaussian part"), (1, 1, "both")):
+            print(f"  + {name} ({where}): {row(solve(e, et, w_lin, w_kern))}", flush=True)
 
 
 def arx(tr: dict, te: dict, mask: torch.Tensor, mm: float, pix: torch.Tensor, mocap: torch.Tensor, g: str,

@@ -7,6 +7,9 @@ fp32 matmul rate measured in the same run, on the same thread count.
     .venv/bin/python benchmarks/bench_model.py            # CPU default and paper configs
     .venv/bin/python benchmarks/bench_model.py --config cpu --threads 2
     .venv/bin/python benchmarks/bench_model.py --config cpu --compile   # + torch.compile (inductor, frozen weights)
+
+The FLOPs include attention on the CPU (torch counts it as zero; `_flops.py`), and inference also times the
+decoder on the whole batch against its default cache-sized chunks.
 """
 
 from __future__ import annotations
@@ -15,9 +18,10 @@ import argparse
 import time
 
 import torch
-from torch.utils.flop_counter import FlopCounterMode
 
+from _flops import flop_counter
 from skinfree.model import TransferNet, TransferPredictor, masked_l1, predict_views
+from skinfree.model import decoder as decoder_mod
 from skinfree.train.config import make_train_config
 from skinfree.train.trainer import lr_at
 
@@ -34,7 +38,7 @@ def matmul_gflops(n: int = 1024, seconds: float = 2.0) -> float:
 
 
 def flops(fn) -> float:
-    with FlopCounterMode(display=False) as fc:
+    with flop_counter() as fc:
         fn()
     return float(fc.get_total_flops())
 
@@ -104,12 +108,23 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None, compile_ne
     lags = pr.lags("shirt")
     hist = {"pos": torch.rand(frames, len(lags), 2, 3, s, s)} if lags else None
     pr.predict("shirt", tmpl, body, hist)
-    t0 = time.perf_counter()
     reps = 2
-    for _ in range(reps):
-        pr.predict("shirt", tmpl, body, hist)
-    ms = (time.perf_counter() - t0) / reps / frames * 1e3
-    extra = {}
+
+    def timed(p: TransferPredictor) -> float:
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            p.predict("shirt", tmpl, body, hist)
+        return (time.perf_counter() - t0) / reps / frames * 1e3
+
+    # the decoder in its default cache-sized chunks against the whole batch at once, alternating (shared machine)
+    chunk_bytes, chunked, whole = decoder_mod.INFER_CHUNK_BYTES, [], []
+    for _ in range(3):
+        chunked.append(timed(pr))
+        decoder_mod.INFER_CHUNK_BYTES = 1 << 62
+        whole.append(timed(pr))
+        decoder_mod.INFER_CHUNK_BYTES = chunk_bytes
+    ms = sum(chunked) / len(chunked)
+    extra = {"one_batch_decoder_ms_frame": sum(whole) / len(whole), "infer_runs": chunked, "one_batch_runs": whole}
     if compile_nets:
         import torch._inductor.config as inductor
 
@@ -160,6 +175,10 @@ def main() -> None:
         print(f"  inference: {r['gflop_frame']:.2f} GFLOP/frame (2 views x f_p, f_n; template cached), "
               f"{r['infer_ms_frame']:.1f} ms/frame, {r['infer_gflops']:.1f} GFLOP/s = "
               f"{r['infer_gflops'] / mm:.2f} x matmul rate")
+        print(f"  decoder in cache-sized chunks {r['infer_ms_frame']:.1f} ms/frame "
+              f"({' '.join(f'{x:.1f}' for x in r['infer_runs'])}), on the whole batch "
+              f"{r['one_batch_decoder_ms_frame']:.1f} ({' '.join(f'{x:.1f}' for x in r['one_batch_runs'])}): "
+              f"{r['infer_ms_frame'] / r['one_batch_decoder_ms_frame']:.2f}x")
         if "compiled_ms_frame" in r:
             print(f"  torch.compile: {r['compiled_ms_frame']:.1f} ms/frame after {r['compile_s']:.0f} s of compilation "
                   f"(eager {r['infer_ms_frame']:.1f}, again {r['eager_again_ms_frame']:.1f})")

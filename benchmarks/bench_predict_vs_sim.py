@@ -79,12 +79,12 @@ def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch, prec
                    ) -> tuple[float, float]:
     """(GFLOP per frame of both networks, measured matmul GFLOP/s at ``precision``): the FLOP floor of the
     networks is their FLOPs at the machine's matmul throughput."""
-    from torch.utils.flop_counter import FlopCounterMode
+    from _flops import flop_counter
 
     out = body.forward(poses[:batch], trans[:batch], shape)
     img = gp.cache.render_body_images(out.vertices, out.root_transform, garment, shape)
     gp.net.clear_cache()  # count the template encoding too, as prediction pays it once per garment
-    with FlopCounterMode(display=False) as fc:
+    with flop_counter() as fc:
         gp.net.predict(garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
                        {"pos": img["body_pos"], "nrm": img["body_nrm"]}, _history(gp, garment, img))
     gflop = fc.get_total_flops() / 1e9 / batch

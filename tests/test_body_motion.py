@@ -81,6 +81,20 @@ def test_motions_start_at_rest_and_move(body, kind):
     assert (v[1:] - v[:-1]).norm(dim=-1).max() < 0.2
 
 
+def test_travel_moves_and_tilts_the_root(body):
+    """The one kind whose root moves and tilts (the others keep it upright and nearly still)."""
+    out = {}
+    for kind in ("travel", "walk"):
+        m = generate_motion(kind, body.bone_names, num_frames=75, seed=0)
+        out[kind] = body.forward(torch.from_numpy(m.poses), torch.from_numpy(m.root_translation)).root_transform
+    r, p = out["travel"][:, :3, :3], out["travel"][:, :3, 3]
+    tilt = torch.rad2deg(torch.arccos(r[:, 2, 2].clamp(-1, 1)))  # angle of the body's up axis from world up
+    speed = (p[1:] - p[:-1]).norm(dim=1) * 30
+    assert float(tilt[0]) < 1e-3 and 10 < float(tilt.max()) < 30
+    assert 0.5 < float(speed.max()) < 1.2
+    assert float(torch.rad2deg(torch.arccos(out["walk"][:, 2, 2].clamp(-1, 1))).max()) < 1e-3
+
+
 def test_motion_seeds(body):
     a = generate_motion("walk", body.bone_names, num_frames=40, seed=1)
     b = generate_motion("walk", body.bone_names, num_frames=40, seed=1)

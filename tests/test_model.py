@@ -319,3 +319,21 @@ def test_bf16_prediction_keeps_the_ridge_base_in_fp32():
     assert 0 < diff < 0.05 * (a - base).abs().max()
     with pytest.raises(SkinfreeError, match="unknown precision 'fp16'"):
         TransferPredictor(nets, precision="fp16")
+
+
+def test_the_decoder_gives_the_same_images_a_few_at_a_time(monkeypatch):
+    """Without autograd the decoder runs chunks of images (a cache-sized working set); same images as one batch."""
+    from skinfree.model import decoder as dec_mod
+
+    torch.manual_seed(0)
+    dec = dec_mod.Decoder(24, 4, 4, DecoderConfig(channels=16, res_blocks=1, min_channels=8, groups=4))
+    torch.nn.init.normal_(dec.out.weight, std=0.1)
+    tokens = torch.randn(5, 16, 24)
+    whole = dec(tokens).detach()  # autograd on: one batch
+    monkeypatch.setattr(dec_mod, "INFER_CHUNK_BYTES", 2 * 4 * 8 * 16 * 16)  # two images per chunk
+    calls = []
+    dec.out.register_forward_hook(lambda mod, inp, out: calls.append(out.shape[0]))
+    with torch.no_grad():
+        parts = dec(tokens)
+    assert calls == [2, 2, 1]
+    assert torch.allclose(parts, whole, atol=1e-6)

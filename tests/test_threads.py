@@ -81,3 +81,26 @@ def test_train_takes_threads(tmp_path, monkeypatch):
     assert seen["overrides"] == ["iterations=5", "threads=3"]
     seen.clear()
     assert main(args + ["--threads", "0"]) == 2 and not seen
+
+
+def test_templates_are_built_on_one_thread(tmp_path):
+    """A garment's remeshing follows torch's parallel sums, so the vertex count depended on the thread count
+    (the benchmark pants: 4,014 on one thread, 4,017 on two); templates are built on one, whatever the default."""
+    from skinfree.data import generate as gen
+    from skinfree.data.presets import get_preset
+
+    preset = get_preset("tiny")
+    preset.drape_s = 0.0
+    seen = []
+    real = gen.make_builtin
+
+    def spy(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return real(*args, **kwargs)
+
+    torch.set_num_threads(2)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(gen, "make_builtin", spy)
+        gen.build_templates(gen.Plan(preset), tmp_path)
+    assert seen and set(seen) == {1}
+    assert torch.get_num_threads() == 2

@@ -9,6 +9,8 @@ system's run queue already keeps busy (1-minute load average), then shares the r
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
+from typing import Iterator
 
 from skinfree.errors import SkinfreeError
 
@@ -40,3 +42,17 @@ def set_threads(threads: int | None = None, jobs: int = 1) -> int:
     n = int(threads) if threads else default_threads(jobs)
     torch.set_num_threads(n)
     return n
+
+
+@contextmanager
+def single_thread() -> Iterator[None]:
+    """Run the block with one torch thread, then restore the count: for results that must not depend on the
+    machine (a parallel sum adds in another order, and a garment's remeshing then keeps other vertices)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)

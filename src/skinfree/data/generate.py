@@ -29,6 +29,7 @@ from skinfree.motion import MotionClip, builtin_mocap_names, builtin_mocap_path,
 from skinfree.motion.generators import parse_motion_name
 from skinfree.motion.importer import is_mocap_source
 from skinfree.sim.cloth import SimConfig, drape, simulate
+from skinfree.threads import single_thread
 
 
 def _versions() -> dict[str, str]:
@@ -175,6 +176,21 @@ def clip_motion(info: dict, body):
                            amplitude=info.get("amplitude", 1.0), name=info["motion"])
 
 
+def _build_template(spec: GarmentSpec, body, shape0: np.ndarray, p: Preset) -> GarmentTemplate:
+    if spec.builtin == "file":
+        tpl = import_garment(spec.path, body, shape0, name=spec.name, loose=bool(spec.loose))
+    else:
+        tpl = make_builtin(spec.builtin, body, shape0, **spec.kwargs)
+    tpl.name = spec.name
+    if p.drape_s > 0:
+        # the template is the garment as it hangs at rest, folds included
+        t0 = time.perf_counter()
+        tpl = drape(tpl, body.rest_vertices(shape0).numpy(), body.faces.numpy(), seconds=p.drape_s,
+                    fps=p.fps, config=SimConfig(substeps=p.substeps))
+        print(f"draped {spec.name} ({tpl.num_vertices} vertices) in {time.perf_counter() - t0:.0f} s")
+    return tpl
+
+
 def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
     """Build (or reuse) every template; templates are fitted to the first body shape of the preset."""
     body = get_body()
@@ -186,17 +202,8 @@ def build_templates(plan: Plan, out: Path) -> dict[str, dict]:
         if path.exists():
             tpl = GarmentTemplate.load(path)
         else:
-            if spec.builtin == "file":
-                tpl = import_garment(spec.path, body, shape0, name=spec.name, loose=bool(spec.loose))
-            else:
-                tpl = make_builtin(spec.builtin, body, shape0, **spec.kwargs)
-            tpl.name = spec.name
-            if p.drape_s > 0:
-                # the template is the garment as it hangs at rest, folds included
-                t0 = time.perf_counter()
-                tpl = drape(tpl, body.rest_vertices(shape0).numpy(), body.faces.numpy(), seconds=p.drape_s,
-                            fps=p.fps, config=SimConfig(substeps=p.substeps))
-                print(f"draped {spec.name} ({tpl.num_vertices} vertices) in {time.perf_counter() - t0:.0f} s")
+            with single_thread():  # the same template on any machine, at any load
+                tpl = _build_template(spec, body, shape0, p)
             tpl.save(path)
         info[spec.name] = {
             "garment_type": tpl.garment_type,

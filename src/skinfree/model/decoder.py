@@ -9,6 +9,11 @@ from torch import nn
 
 from skinfree.model.config import DecoderConfig
 
+# Without autograd the decoder runs a few images at a time, so that their widest activation (the last stage's
+# C x H x W floats) stays in the cache: the CPU config's networks take 0.94x the time of one batch at 32 images
+# per call, one thread (benchmarks/bench_model.py). Training keeps the batch whole.
+INFER_CHUNK_BYTES = 8 << 20
+
 
 class ResBlock(nn.Module):
     """Two 3x3 convolutions with GroupNorm and GELU, added to the input."""
@@ -33,6 +38,7 @@ class Decoder(nn.Module):
     def __init__(self, dim: int, grid: int, stride: int, cfg: DecoderConfig) -> None:
         super().__init__()
         self.grid = grid
+        self.stride = stride
         c = cfg.channels
         layers: list[nn.Module] = [nn.Conv2d(dim, c, 1)]
         layers += [ResBlock(c, cfg.groups) for _ in range(cfg.res_blocks)]
@@ -49,4 +55,7 @@ class Decoder(nn.Module):
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         n, m, d = tokens.shape
         x = tokens.transpose(1, 2).reshape(n, d, self.grid, self.grid)
-        return self.out(self.body(x))
+        chunk = max(1, INFER_CHUNK_BYTES // (4 * self.out.in_channels * (self.grid * self.stride) ** 2))
+        if torch.is_grad_enabled() or n <= chunk:
+            return self.out(self.body(x))
+        return torch.cat([self.out(self.body(part)) for part in x.split(chunk)])

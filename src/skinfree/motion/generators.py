@@ -150,6 +150,20 @@ def gen_dance(p, t, v, w):
     p.trans[:, 0] += a * 0.04 * np.sin(ph / 2)
 
 
+def gen_travel(p, t, v, w):
+    """A walk that moves and tilts the whole body, which no other kind does: it surges forward and back (up to
+    0.9 m/s), leans forward (0-17 degrees) and sideways (+-9) and turns (+-20). Cloth feels these through
+    inertia and gravity, which the body-frame images do not show."""
+    _walk(p, t, v, w)
+    a = v.amplitude * w
+    ph = 2 * np.pi * 0.35 * v.speed * t + v.phase
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    p.trans[:, 1] -= np.cumsum(a * 0.9 * np.sin(ph)) * dt  # the body faces -y
+    p.rot("root", X, a * (0.15 + 0.15 * np.sin(1.6 * ph + 1.0)))
+    p.rot("root", Y, a * 0.15 * np.sin(1.3 * ph + 2 * v.phase))
+    p.rot("root", Z, a * 0.35 * np.sin(0.7 * ph))
+
+
 GENERATORS: dict[str, Callable] = {
     "walk": gen_walk,
     "run": gen_run,
@@ -158,6 +172,7 @@ GENERATORS: dict[str, Callable] = {
     "squat": gen_squat,
     "twist": gen_twist,
     "dance": gen_dance,
+    "travel": gen_travel,
 }
 
 
