@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_kernel_cv.py --data data/bench --garment dress [--every 2]
         [--weights 10 30 100 300] [--widths 0.25 0.5 1 2] [--components 32 64] [--whiten] [--threads N]
-        [--history 3 9]
+        [--history 3 9] [--anchor-gains 0 0.25 0.5 0.75 1]
 
 Over the anchored kernel ridge of ``model.base_kernel`` (weight), ``model.base_kernel_width`` and
 ``model.base_components``, each training clip is held out in turn and predicted from the others (every
@@ -11,7 +11,9 @@ Gaussians on standardised components. For each setting the held-out test split's
 ``@`` in the clip name) is printed beside it, so one sees whether validation picks what the test would have.
 ``--history L..`` adds a probe of the lags ``model.base_history`` takes: the Gaussian part also sees the body
 components' differences to L frames before (beside the current frame), validated the same way; run it once per
-set of lags to compare them.
+set of lags to compare them. ``--anchor-gains W..`` validates ``model.base_anchor_gain`` (how far each garment
+pixel follows its body pixel by a fitted factor) the same way, at the default's components, width and weight
+(and with ``--history`` if given).
 Rows are sorted by validation error; the last line names the validation pick and the default's row.
 """
 
@@ -38,6 +40,7 @@ def main() -> int:
     ap.add_argument("--components", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--whiten", action="store_true")
     ap.add_argument("--history", type=int, nargs="*", default=[])
+    ap.add_argument("--anchor-gains", type=float, nargs="*", default=[])
     ap.add_argument("--threads", type=int)
     a = ap.parse_args()
 
@@ -50,6 +53,9 @@ def main() -> int:
     g = a.garment
     if a.every < 1 or min(a.weights + a.widths) <= 0 or min(a.components) < 1:
         print("--every, --weights, --widths and --components must be positive", file=sys.stderr)
+        return 2
+    if any(not 0 <= w <= 1 for w in a.anchor_gains):
+        print("--anchor-gains must be in [0, 1]", file=sys.stderr)
         return 2
 
     def stack(split: str) -> dict:
@@ -75,9 +81,10 @@ def main() -> int:
         return {"body": d["body_pos"][idx], "target": d["target_pos"][idx], "template": d["template_pos"][0],
                 "full": d, "idx": idx}
 
-    def evaluate(fit: dict, held: dict, history: tuple[int, ...] = ()) -> dict:
+    def evaluate(fit: dict, held: dict, history: tuple[int, ...] = (), gain: float = 0.0) -> dict:
         """{(k, white, width, weight): (F,) per-frame image error mm} of held-out frames."""
-        anchor = RidgeBase(1, 1e12, anchor=True)  # damping this large: the anchor alone, plus its mean offset
+        # damping this large: the anchor alone, plus its mean offset
+        anchor = RidgeBase(1, 1e12, anchor=True, anchor_gain=gain)
         anchor.fit(g, fit["body"].float(), fit["target"].float(), mask5.float(), fit["template"].float())
         base_fit = anchor([g] * len(fit["body"]), fit["body"].float()).double()
         base_held = anchor([g] * len(held["body"]), held["body"].float()).double()
@@ -159,8 +166,20 @@ def main() -> int:
             print(f"  k={k} whitened={'yes' if white else 'no'} width={width:g} weight={weight:g}: validation "
                   f"{np.mean(hfolds[key]):.2f} / {np.mean(folds[key]):.2f}; test {split_err(hist[key])} / "
                   f"{split_err(test[key])}")
-    pick = order[0]
     dkey = (default.base_components, False, default.base_kernel_width, default.base_kernel)
+    if a.anchor_gains:
+        print(f"\nprobe: the anchor gain (model.base_anchor_gain), k={dkey[0]} width={dkey[2]:g} weight={dkey[3]:g}"
+              f"{f', history {a.history}' if a.history else ''}: validation (leave one clip out); test")
+        for w in a.anchor_gains:
+            val = []
+            for c in clips:
+                held = tr["clip"] == c
+                e = evaluate(rows(tr, every & ~held), rows(tr, every & held), tuple(a.history), w)
+                val.append(float(e[dkey].mean()) if dkey in e else float("nan"))
+            e = evaluate(rows(tr, every), rows(te, alltest), tuple(a.history), w)
+            print(f"  gain {w:g}: validation {np.mean(val):.2f}; test {split_err(e[dkey]) if dkey in e else '-'}",
+                  flush=True)
+    pick = order[0]
     dtxt = f"{split_err(test[dkey])}, validation {np.mean(folds[dkey]):.2f}" if dkey in test else "not in the grid"
     print(f"validation picks k={pick[0]} whitened={'yes' if pick[1] else 'no'} width={pick[2]:g} weight={pick[3]:g}: "
           f"test {split_err(test[pick])}; the default (k={dkey[0]}, width {dkey[2]:g}, weight {dkey[3]:g}): {dtxt}")

@@ -286,6 +286,41 @@ def test_anchored_ridge_base_follows_the_body_pixel_and_falls_back_to_the_templa
     torch.testing.assert_close(again(["shirt"] * 10, body[30:]), anchored(["shirt"] * 10, body[30:]))
 
 
+def test_anchor_gain_follows_the_body_pixel_by_a_fitted_factor():
+    """A hem that moves half as far as the body pixel under it: the plain anchor follows one for one, the full
+    gain (1) finds the factor, 0.5 lands half-way; where the body does not cover, the template fallback stays."""
+    from skinfree.model.linear_base import RidgeBase
+
+    g = torch.Generator().manual_seed(0)
+    t, shape = 40, (2, 3, 8, 8)
+    body = torch.zeros(t, *shape)
+    body[..., 2:6, 2:6] = 0.3 + 0.4 * torch.rand(t, 2, 3, 4, 4, generator=g)
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    template = torch.full(shape, 0.4) * mask
+    covered = (body.abs().amax((0, 2), keepdim=True) > 0).squeeze(0)  # (V, 1, H, W)
+    target = torch.where(covered, 0.5 * body + 0.25, template + 0.1) * mask
+    on = (mask > 0).expand_as(body[0]) & covered.expand_as(body[0])
+    held = body[30:] + 0.2 * covered  # frames beyond the training range: the factor must extrapolate
+    want = torch.where(covered, 0.5 * held + 0.25, template + 0.1) * mask
+    out = {}
+    for w in (0.0, 0.5, 1.0):
+        rb = RidgeBase(components=2, lam=1e6, anchor=True, fill=False, anchor_gain=w)  # the anchor alone
+        rb.fit("shirt", body[:30], target[:30], mask, template)
+        out[w] = rb(["shirt"] * 10, held)
+        off = (mask.expand_as(body[0]) > 0) & ~on
+        assert (out[w] - want)[:, off].abs().max() < 1e-4  # the template fallback is untouched
+        assert (out[w] * (1 - mask)).abs().max() == 0
+    gap = (held - body[:30].mean(0))[:, on]  # how far the held frames lie from the training mean
+    torch.testing.assert_close(out[1.0][:, on], want[:, on], atol=1e-4, rtol=0)
+    torch.testing.assert_close(out[0.0][:, on] - want[:, on], 0.5 * gap, atol=1e-4, rtol=0)
+    torch.testing.assert_close(out[0.5][:, on] - want[:, on], 0.25 * gap, atol=1e-4, rtol=0)
+    with pytest.raises(SkinfreeError, match="must be in"):
+        RidgeBase(2, 1.0, anchor=True, anchor_gain=1.5)
+    with pytest.raises(SkinfreeError, match="base_anchor_gain must be in"):
+        tiny("model.base_anchor_gain=2")
+
+
 def test_filled_anchor_follows_the_nearest_body_pixel_where_the_body_does_not_cover():
     from skinfree.model.linear_base import RidgeBase, nearest_covered
 

@@ -96,6 +96,9 @@ class ModelConfig:
         base_anchor_fill: with ``base_anchor``, a garment pixel the rest body does not cover follows the
             nearest covered body pixel of its view (False: the template plus its mean offset, which cannot
             follow a lifted leg; see :mod:`skinfree.model.linear_base`).
+        base_anchor_gain: with ``base_anchor``, how far each garment pixel follows its body pixel by a factor
+            fitted per pixel and channel on the training frames instead of one for one (0: one for one, 1: the
+            least-squares factor; beyond the paper).
         base_kernel: weight of a Gaussian kernel on the body image's components beside the linear one, so
             the ridge base becomes a kernel ridge (beyond the paper; 0: linear). Relative to the linear
             kernel's mean diagonal; needs ``base: ridge``.
@@ -118,6 +121,7 @@ class ModelConfig:
     base_lambda: float = 1.0
     base_anchor: bool = False
     base_anchor_fill: bool = True
+    base_anchor_gain: float = 0.0
     base_kernel: float = 0.0
     base_kernel_width: float = 0.5
     base_kernel_rank: int = 0
@@ -153,6 +157,8 @@ class ModelConfig:
                                 "model.base_anchor=false too)")
         if self.base_components < 1 or not self.base_lambda >= 0:
             raise SkinfreeError("model.base_components must be >= 1 and model.base_lambda >= 0")
+        if not 0 <= self.base_anchor_gain <= 1:
+            raise SkinfreeError(f"model.base_anchor_gain must be in [0, 1], got {self.base_anchor_gain}")
         if not self.base_kernel >= 0 or not self.base_kernel_width > 0 or self.base_kernel_rank < 0:
             raise SkinfreeError("model.base_kernel and base_kernel_rank must be >= 0 and model.base_kernel_width > 0")
         if any(lag < 1 for lag in self.base_history) or len(set(self.base_history)) != len(self.base_history):

@@ -22,6 +22,15 @@ the image -> ridge over the anchor: pants 26.6 / 79.1 -> 24.1 / 47.8, t-shirt 18
 skirt 21.7 / 38.1 -> 21.4 / 38.3. Without ``fill`` uncovered pixels (32 % of the pants') follow the
 template plus its mean offset instead, and cannot follow a lifted leg (pants mocap 60.7).
 
+With ``anchor_gain`` w (``model.base_anchor_gain``, 0-1) a garment pixel follows its body pixel by the factor
+``1 + w (g - 1)`` instead of one for one, ``g`` being the least-squares factor of its training frames, per pixel
+and channel (a hem moves less than the thigh it hangs in front of). The factor is linear in the body pixel, so
+it extrapolates the way the anchor does. Leave-one-clip-out validation on the benchmark's training clips
+(``benchmarks/bench_kernel_cv.py --history 3 9 --anchor-gains 0 0.25 0.5 0.75 1``, the CPU default's kernel)
+picks 0.5: dress 21.35 / 21.13 / 21.02 / 21.03 / 21.16 mm, skirt 17.24 / 17.13 / 17.06 / 17.05. On the test
+frames, procedural / mocap, w = 0 -> 0.5: dress 30.21 / 48.20 -> 29.70 / 47.01, skirt 20.31 / 37.62 -> 20.20 /
+35.50.
+
 With ``kernel`` (``model.base_kernel``) the map from the components ``z`` is a kernel ridge instead of a linear
 one: kernel ``z z'^T + c exp(-|z - z'|^2 / (width m))``, with ``m`` the median squared distance between
 training frames and ``c = kernel`` times the mean of ``z z^T``'s diagonal. The linear part still extrapolates
@@ -106,8 +115,9 @@ class RidgeBase(nn.Module):
     Buffers ``<garment>__<field>`` (fields: ``x_index`` (Dx,) / ``y_index`` (Dy,) flat indices of the
     covered body / garment pixels into V*3*H*W, ``mean_x`` (Dx,), ``basis`` (Dx, k), ``weight`` (k, Dy),
     ``mean_y`` (Dy,); with ``anchor`` also ``anchor_index`` (Dy,), the flat index of the body pixel each
-    garment pixel follows, ``anchor_mask`` (Dy,), 1 where it has one, and ``anchor_const`` (Dy,), the anchor
-    being ``anchor_mask * body[anchor_index] + anchor_const``; with ``kernel`` also ``kernel_points`` (T, k),
+    garment pixel follows, ``anchor_mask`` (Dy,), how far it follows it (1; with ``anchor_gain`` a fitted factor
+    per pixel and channel; 0 where it has no body pixel), and ``anchor_const`` (Dy,), the anchor being
+    ``anchor_mask * body[anchor_index] + anchor_const``; with ``kernel`` also ``kernel_points`` (T, k),
     the training frames' components, ``kernel_alpha`` (T, Dy), their weights, and ``kernel_scale`` (), the
     Gaussian's inverse width; with ``kernel_rank`` r, ``kernel_alpha`` is (T, r) and ``kernel_out`` (r, Dy) maps
     it to the pixels; with ``history``, ``kernel_lags`` (L,) the lags and ``kernel_points`` (T, k (1 + L)) the
@@ -117,8 +127,11 @@ class RidgeBase(nn.Module):
 
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
                  kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0,
-                 history: Iterable[int] = ()) -> None:
+                 history: Iterable[int] = (), anchor_gain: float = 0.0) -> None:
         super().__init__()
+        if not 0.0 <= anchor_gain <= 1.0:
+            raise SkinfreeError(f"the anchor gain blend must be in [0, 1], got {anchor_gain}")
+        self.anchor_gain = float(anchor_gain)
         self.history = tuple(int(lag) for lag in history)
         self.components = int(components)
         self.lam = float(lam)
@@ -132,7 +145,7 @@ class RidgeBase(nn.Module):
     def from_config(cls, cfg: ModelConfig) -> RidgeBase:
         """An unfitted base with the ``model.base_*`` settings of ``cfg``."""
         return cls(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill, cfg.base_kernel,
-                   cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history)
+                   cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history, cfg.base_anchor_gain)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -212,9 +225,17 @@ class RidgeBase(nn.Module):
             idx = idx.clamp(min=0)
             b = body.reshape(t, -1)[:, idx].double()
             tpl = template.reshape(-1)[yi].double()
-            const = covered * (y - b).mean(0) + (1 - covered) * (tpl + (y - tpl).mean(0))
-            anchor = (covered, const, idx)
-            y = y - (covered * b + const)
+            gain = covered
+            if self.anchor_gain > 0:
+                # each pixel and channel follows its body pixel by its least-squares factor, blended with 1
+                bc, yc = b - b.mean(0), y - y.mean(0)
+                var = (bc * bc).mean(0)
+                moves = var > 1e-10  # a body pixel that never moves gives no factor
+                fitted = torch.where(moves, (bc * yc).mean(0) / var.clamp(min=1e-10), torch.ones_like(var))
+                gain = covered * (1 + self.anchor_gain * (fitted - 1))
+            const = covered * y.mean(0) - gain * b.mean(0) + (1 - covered) * (tpl + (y - tpl).mean(0))
+            anchor = (gain, const, idx)
+            y = y - (gain * b + const)
         mx, my = x.mean(0), y.mean(0)
         k = max(1, min(self.components, t - 1, x.shape[1]))
         _, _, vt = torch.linalg.svd(x - mx, full_matrices=False)

@@ -61,7 +61,8 @@ def _methods() -> dict[str, BenchMethod]:
     labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder",
               "template_base": "w/o ridge base", "no_kernel": "w/o kernel (linear anchored ridge base)",
               "no_anchor": "w/o kernel or pixel anchor (plain ridge base)",
-              "no_history": "w/o motion history (kernel on the current frame)"}
+              "no_history": "w/o motion history (kernel on the current frame)",
+              "anchor_gain": "with per-pixel anchor gain (0.5)"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 

@@ -150,10 +150,12 @@ def make_train_config(config: str | os.PathLike | None = None, overrides: list[s
 ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_anchor": False,
                                  "model.base_anchor_fill": True, "model.base_kernel": 0.0,
                                  "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0,
-                                 "render.fov_deg": FOV_DEG, "render.margin": MARGIN, "model.base_history": []}
+                                 "render.fov_deg": FOV_DEG, "render.margin": MARGIN, "model.base_history": [],
+                                 "model.base_anchor_gain": 0.0}
 # Added keys that change nothing while another setting is off: left out of identities then, whatever their value
 # (a linear ridge is the same model whichever kernel rank the config carries).
 INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),
+                                               "model.base_anchor_gain": ("model.base_anchor", False),
                                                "model.base_kernel_width": ("model.base_kernel", 0.0),
                                                "model.base_kernel_rank": ("model.base_kernel", 0.0),
                                                "model.base_history": ("model.base_kernel", 0.0)}
