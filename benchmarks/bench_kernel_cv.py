@@ -81,8 +81,10 @@ def main() -> int:
         return {"body": d["body_pos"][idx], "target": d["target_pos"][idx], "template": d["template_pos"][0],
                 "full": d, "idx": idx}
 
-    def evaluate(fit: dict, held: dict, history: tuple[int, ...] = (), gain: float = 0.0) -> dict:
-        """{(k, white, width, weight): (F,) per-frame image error mm} of held-out frames."""
+    def evaluate(fit: dict, held: dict, history: tuple[int, ...] = (), gain: float = 0.0,
+                 only: tuple | None = None) -> dict:
+        """{(k, white, width, weight): (F,) per-frame image error mm} of held-out frames, over the grid or
+        at the one setting ``only``."""
         # damping this large: the anchor alone, plus its mean offset
         anchor = RidgeBase(1, 1e12, anchor=True, anchor_gain=gain)
         anchor.fit(g, fit["body"].float(), fit["target"].float(), mask5.float(), fit["template"].float())
@@ -99,7 +101,7 @@ def main() -> int:
         mx = xf.mean(0)
         _, _, vt = torch.linalg.svd(xf - mx, full_matrices=False)
         out = {}
-        for k in a.components:
+        for k in [only[0]] if only else a.components:
             basis = vt[:k].T
 
             def comps(d: dict, idx: torch.Tensor) -> torch.Tensor:
@@ -111,11 +113,11 @@ def main() -> int:
             lf, lh = zf[:, :k], zh[:, :k]  # the linear part sees the current frame only
             damping = float((lf * lf).sum(0).mean())
             lin, lin_h = lf @ lf.T, lh @ lf.T
-            for white in ((False, True) if a.whiten else (False,)):
+            for white in (only[1],) if only else ((False, True) if a.whiten else (False,)):
                 sd = zf.std(0) if white else torch.ones(zf.shape[1], dtype=zf.dtype)
                 d2, d2h = torch.cdist(zf / sd, zf / sd).square(), torch.cdist(zh / sd, zf / sd).square()
                 med = float(d2[d2 > 0].median())
-                for width, weight in itertools.product(a.widths, a.weights):
+                for width, weight in [only[2:]] if only else itertools.product(a.widths, a.weights):
                     c = weight * float(lin.diagonal().mean())
                     kern = lin + c * torch.exp(-d2 / (width * med))
                     alpha = torch.linalg.solve(kern + damping * torch.eye(len(kern), dtype=kern.dtype), y - my)
@@ -171,14 +173,10 @@ def main() -> int:
         print(f"\nprobe: the anchor gain (model.base_anchor_gain), k={dkey[0]} width={dkey[2]:g} weight={dkey[3]:g}"
               f"{f', history {a.history}' if a.history else ''}: validation (leave one clip out); test")
         for w in a.anchor_gains:
-            val = []
-            for c in clips:
-                held = tr["clip"] == c
-                e = evaluate(rows(tr, every & ~held), rows(tr, every & held), tuple(a.history), w)
-                val.append(float(e[dkey].mean()) if dkey in e else float("nan"))
-            e = evaluate(rows(tr, every), rows(te, alltest), tuple(a.history), w)
-            print(f"  gain {w:g}: validation {np.mean(val):.2f}; test {split_err(e[dkey]) if dkey in e else '-'}",
-                  flush=True)
+            val = [float(evaluate(rows(tr, every & ~held), rows(tr, every & held), tuple(a.history), w,
+                                  dkey)[dkey].mean()) for held in (tr["clip"] == c for c in clips)]
+            e = evaluate(rows(tr, every), rows(te, alltest), tuple(a.history), w, dkey)[dkey]
+            print(f"  gain {w:g}: validation {np.mean(val):.2f}; test {split_err(e)}", flush=True)
     pick = order[0]
     dtxt = f"{split_err(test[dkey])}, validation {np.mean(folds[dkey]):.2f}" if dkey in test else "not in the grid"
     print(f"validation picks k={pick[0]} whitened={'yes' if pick[1] else 'no'} width={pick[2]:g} weight={pick[3]:g}: "

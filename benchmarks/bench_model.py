@@ -133,14 +133,8 @@ def bench(name: str, steps: int, frames: int, batch_size: int | None, compile_ne
         t0 = time.perf_counter()
         cpr.predict("shirt", tmpl, body, hist)
         extra["compile_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            cpr.predict("shirt", tmpl, body, hist)
-        extra["compiled_ms_frame"] = (time.perf_counter() - t0) / reps / frames * 1e3
-        t0 = time.perf_counter()
-        for _ in range(reps):  # eager again, so drift shows
-            pr.predict("shirt", tmpl, body, hist)
-        extra["eager_again_ms_frame"] = (time.perf_counter() - t0) / reps / frames * 1e3
+        extra["compiled_ms_frame"] = timed(cpr)
+        extra["eager_again_ms_frame"] = timed(pr)  # eager again, so drift shows
     return {**extra, "config": name, "image": s, "params_M": net.num_parameters() / 1e6,
             "trainable_M": net.num_parameters(True) / 1e6, "enc_gflop_view": f_enc / 1e9,
             "gflop_frame": f_frame / 1e9, "train_batch": bs, "train_gflop_step": ft / 1e9,

@@ -98,6 +98,8 @@ def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch, prec
 
 
 def main() -> int:
+    from skinfree.model.predictor import TransferPredictor
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="dataset folder holding the garment template")
     ap.add_argument("--garment", required=True)
@@ -108,7 +110,7 @@ def main() -> int:
     ap.add_argument("--image-size", type=int, help="image size without --run (default: the config's)")
     ap.add_argument("--fusion", default="fast", help="fusion preset (fast, full, ...)")
     ap.add_argument("--batch", type=int, default=16, help="frames per network/fusion batch")
-    ap.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+    ap.add_argument("--precision", choices=TransferPredictor.PRECISIONS, default="fp32",
                     help="the networks' precision (bf16: autocast, the ridge base in fp32)")
     ap.add_argument("--sweep", type=int, nargs="*", default=[], metavar="B",
                     help="also time prediction at these batch sizes (batching measured against --batch)")
