@@ -6,7 +6,8 @@
 # image (model.base: ridge) instead of the template image; for positions the ridge fits the residual over a
 # pixel-aligned anchor, the posed body's pixel plus its mean offset (model.base_anchor), and the map from the
 # body image is a kernel ridge, linear plus Gaussian (model.base_kernel), whose Gaussian part also sees the
-# body's recent motion (model.base_history).
+# body's recent motion (model.base_history); on loose garments each pixel follows its body pixel by a fitted
+# factor (model.base_anchor_gain).
 render:
   image_size: 64              # the networks' images, front and back (render.fov_deg, render.margin: the framing)
 model:
@@ -40,6 +41,8 @@ model:
   base_kernel_width: 0.5
   base_kernel_rank: 128
   base_history: [3, 9]        # beyond the paper: the kernel also sees the body's change since 3 and 9 frames before
+  base_anchor_gain: 0.5        # beyond the paper: a loose garment's pixel follows its body pixel by a fitted factor
+  base_anchor_gain_loose_only: true
 data:
   val_split: test
   val_max_frames: 96

@@ -36,6 +36,8 @@ model:
   base_kernel_width: 0.5
   base_kernel_rank: 128
   base_history: [3, 9]        # beyond the paper: the kernel also sees the recent motion
+  base_anchor_gain: 0.5        # beyond the paper: a loose garment's pixel follows its body pixel by a fitted factor
+  base_anchor_gain_loose_only: true
 data:
   val_split: test
   val_max_frames: 64

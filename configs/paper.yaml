@@ -36,6 +36,8 @@ model:
   base_kernel_width: 0.5
   base_kernel_rank: 0
   base_history: []
+  base_anchor_gain: 0.0
+  base_anchor_gain_loose_only: false
 data:
   val_split: test
   val_max_frames: 256

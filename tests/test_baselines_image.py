@@ -157,7 +157,8 @@ def test_network_ablation_configs_build():
     from skinfree.train.config import make_train_config
 
     assert set(NETWORK_ABLATIONS) == {"no_body_attn", "resnet_encoder", "template_base", "no_kernel",
-                                      "no_anchor", "no_history", "anchor_gain"}
+                                      "no_anchor", "no_history", "no_anchor_gain",
+                                      "anchor_gain_all"}
     with pytest.raises(SkinfreeError, match="unknown network ablation"):
         ablation_overrides("nope")
     cfgs = {n: make_train_config(None, ablation_overrides(n)) for n in NETWORK_ABLATIONS}
@@ -169,7 +170,9 @@ def test_network_ablation_configs_build():
     assert cfgs["no_anchor"].model.base_kernel == 0 < cfgs["no_body_attn"].model.base_kernel
     assert cfgs["template_base"].model.base == "template" and not cfgs["template_base"].model.base_anchor
     assert cfgs["no_history"].model.base_history == [] and cfgs["no_body_attn"].model.base_history == [3, 9]
-    assert cfgs["anchor_gain"].model.base_anchor_gain == 0.5 and cfgs["no_body_attn"].model.base_anchor_gain == 0
+    assert cfgs["no_anchor_gain"].model.base_anchor_gain == 0 and cfgs["no_body_attn"].model.base_anchor_gain == 0.5
+    assert not cfgs["anchor_gain_all"].model.base_anchor_gain_loose_only
+    assert cfgs["no_body_attn"].model.base_anchor_gain_loose_only
     for cfg in cfgs.values():
         torch.manual_seed(0)
         net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False).eval()

@@ -95,6 +95,22 @@ def test_travel_moves_and_tilts_the_root(body):
     assert float(torch.rad2deg(torch.arccos(out["walk"][:, 2, 2].clamp(-1, 1))).max()) < 1e-3
 
 
+def test_gait_spreads_and_turns_the_legs(body):
+    """The one kind that moves the hips out of the walking plane: the knees part beyond their rest gap and the
+    thighs turn, where walk only swings them forward and back."""
+    gap, turn = {}, {}
+    for kind in ("gait", "walk"):
+        m = generate_motion(kind, body.bone_names, num_frames=75, seed=0)
+        bt = body.forward(torch.from_numpy(m.poses)).bone_transforms
+        kl, kr = (bt[:, body.bone_names.index(f"lowerleg01.{s}"), 0, 3] for s in "LR")
+        gap[kind] = (kl - kr) - (kl - kr)[0]
+        turn[kind] = np.abs(m.poses[:, body.bone_names.index("upperleg01.L"), 2]).max()
+    assert float(gap["walk"].abs().max()) < 0.01
+    assert 0.08 < float(gap["gait"].max()) < 0.25  # metres wider than at rest: the legs spread
+    assert float(gap["gait"].min()) < 0  # and cross inwards
+    assert turn["walk"] == 0 and np.degrees(turn["gait"]) > 5
+
+
 def test_motion_seeds(body):
     a = generate_motion("walk", body.bone_names, num_frames=40, seed=1)
     b = generate_motion("walk", body.bone_names, num_frames=40, seed=1)

@@ -220,6 +220,20 @@ def test_train_run_on_rendered_frames(tiny_dataset_dir, tmp_path):
         train_run(run, tiny_dataset_dir, None, ["render.image_size=64"], resume=True, modality="pos")
 
 
+def test_the_base_reads_each_garments_looseness_through_subsets_and_caches(tiny_dataset_dir):
+    from torch.utils.data import Subset
+
+    from skinfree.render.image_dataset import FrameImageDataset
+    from skinfree.train.data import CachedModality
+    from skinfree.train.trainer import template_looseness
+
+    ds = FrameImageDataset(tiny_dataset_dir, "train", 16)
+    want = {"tshirt": False}  # the tiny preset's t-shirt is fitted, not loose
+    assert template_looseness(ds) == want
+    assert template_looseness(CachedModality(Subset(ds, [0, 1]), "pos")) == want
+    assert template_looseness(SyntheticFrames(4, 8)) == {}  # no garment templates: none is loose
+
+
 # -- the ridge base (model.base: ridge) -----------------------------------------------------------------
 def test_ridge_base_fits_a_linear_map_and_is_zero_off_the_garment():
     from skinfree.model.linear_base import RidgeBase
@@ -315,6 +329,10 @@ def test_anchor_gain_follows_the_body_pixel_by_a_fitted_factor():
     torch.testing.assert_close(out[1.0][:, on], want[:, on], atol=1e-4, rtol=0)
     torch.testing.assert_close(out[0.0][:, on] - want[:, on], 0.5 * gap, atol=1e-4, rtol=0)
     torch.testing.assert_close(out[0.5][:, on] - want[:, on], 0.25 * gap, atol=1e-4, rtol=0)
+    for loose, like in ((True, 0.5), (False, 0.0)):  # loose only: a tight garment follows one for one
+        rb = RidgeBase(components=2, lam=1e6, anchor=True, fill=False, anchor_gain=0.5, gain_loose_only=True)
+        rb.fit("shirt", body[:30], target[:30], mask, template, loose=loose)
+        torch.testing.assert_close(rb(["shirt"] * 10, held), out[like])
     with pytest.raises(SkinfreeError, match="must be in"):
         RidgeBase(2, 1.0, anchor=True, anchor_gain=1.5)
     with pytest.raises(SkinfreeError, match="base_anchor_gain must be in"):

@@ -18,9 +18,11 @@ so the ablated model trains and is evaluated exactly like ours:
   mean offset (``model.base_anchor``). Against ``no_kernel`` it measures the anchor.
 - ``no_history`` (current frame only): the position base's kernel sees the body of the current frame only,
   not its change since 3 and 9 frames before (``model.base_history``).
-- ``anchor_gain`` (with a per-pixel anchor gain; beyond the CPU default): each garment pixel follows its body
-  pixel by a factor fitted on the training frames, half-way between one and the least-squares factor
-  (``model.base_anchor_gain=0.5``).
+- ``no_anchor_gain`` (anchor without gain): every garment pixel follows its body pixel one for one, instead of
+  a loose garment's pixels following it by a factor fitted on the training frames, half-way between one and
+  the least-squares factor (``model.base_anchor_gain``); on tight garments it equals ours.
+- ``anchor_gain_all`` (anchor gain on every garment): the gain applies to tight garments too
+  (``model.base_anchor_gain_loose_only=false``); on loose garments it equals ours.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_kernel": ["model.base_kernel=0"],
     "no_anchor": ["model.base_anchor=false", "model.base_kernel=0"],
     "no_history": ["model.base_history=[]"],
-    "anchor_gain": ["model.base_anchor_gain=0.5"],
+    "no_anchor_gain": ["model.base_anchor_gain=0"],
+    "anchor_gain_all": ["model.base_anchor_gain_loose_only=false"],
 }
 
 

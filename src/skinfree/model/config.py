@@ -99,6 +99,8 @@ class ModelConfig:
         base_anchor_gain: with ``base_anchor``, how far each garment pixel follows its body pixel by a factor
             fitted per pixel and channel on the training frames instead of one for one (0: one for one, 1: the
             least-squares factor; beyond the paper).
+        base_anchor_gain_loose_only: the gain applies to loose garments only (skirt, dress: a hem hangs off
+            the body and moves less than it); a tight garment's pixels keep following the skin one for one.
         base_kernel: weight of a Gaussian kernel on the body image's components beside the linear one, so
             the ridge base becomes a kernel ridge (beyond the paper; 0: linear). Relative to the linear
             kernel's mean diagonal; needs ``base: ridge``.
@@ -122,6 +124,7 @@ class ModelConfig:
     base_anchor: bool = False
     base_anchor_fill: bool = True
     base_anchor_gain: float = 0.0
+    base_anchor_gain_loose_only: bool = False
     base_kernel: float = 0.0
     base_kernel_width: float = 0.5
     base_kernel_rank: int = 0
@@ -178,7 +181,8 @@ def cpu_model_config() -> ModelConfig:
     the paper: on the demo it took ours from 40.1 to 27.4 mm RMSE, LBS 27.5), anchored for positions
     (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt), with a Gaussian kernel
     beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips) that also
-    sees the body's change since 3 and 9 frames before (benchmark RMSE: see the README's ablation ``no_history``)."""
+    sees the body's change since 3 and 9 frames before (benchmark RMSE: see the README's ablation ``no_history``),
+    and, on loose garments, a per-pixel anchor gain (the README's ablation ``no_anchor_gain``)."""
     return ModelConfig(
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),
         refine=RefineConfig(num_blocks=2, num_heads=3),
@@ -188,4 +192,6 @@ def cpu_model_config() -> ModelConfig:
         base_kernel=10.0,
         base_kernel_rank=128,
         base_history=[3, 9],
+        base_anchor_gain=0.5,
+        base_anchor_gain_loose_only=True,
     )

@@ -29,7 +29,10 @@ it extrapolates the way the anchor does. Leave-one-clip-out validation on the be
 (``benchmarks/bench_kernel_cv.py --history 3 9 --anchor-gains 0 0.25 0.5 0.75 1``, the CPU default's kernel)
 picks 0.5: dress 21.35 / 21.13 / 21.02 / 21.03 / 21.16 mm, skirt 17.24 / 17.13 / 17.06 / 17.05. On the test
 frames, procedural / mocap, w = 0 -> 0.5: dress 30.21 / 48.20 -> 29.70 / 47.01, skirt 20.31 / 37.62 -> 20.20 /
-35.50.
+35.50. On tight garments validation is flat (t-shirt 8.25 / 8.19 / 8.19 / 8.24 / 8.35, pants 17.12 / 17.09 /
+17.09 / 17.14 / 17.21) while their mocap error rises with w (t-shirt 19.97 -> 20.82 at 0.5): a pixel on the skin
+follows it one for one, and a fitted factor there is noise. So with ``gain_loose_only``
+(``model.base_anchor_gain_loose_only``, the CPU default) only loose garments get the gain.
 
 With ``kernel`` (``model.base_kernel``) the map from the components ``z`` is a kernel ridge instead of a linear
 one: kernel ``z z'^T + c exp(-|z - z'|^2 / (width m))``, with ``m`` the median squared distance between
@@ -127,11 +130,12 @@ class RidgeBase(nn.Module):
 
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
                  kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0,
-                 history: Iterable[int] = (), anchor_gain: float = 0.0) -> None:
+                 history: Iterable[int] = (), anchor_gain: float = 0.0, gain_loose_only: bool = False) -> None:
         super().__init__()
         if not 0.0 <= anchor_gain <= 1.0:
             raise SkinfreeError(f"the anchor gain blend must be in [0, 1], got {anchor_gain}")
         self.anchor_gain = float(anchor_gain)
+        self.gain_loose_only = bool(gain_loose_only)
         self.history = tuple(int(lag) for lag in history)
         self.components = int(components)
         self.lam = float(lam)
@@ -145,7 +149,8 @@ class RidgeBase(nn.Module):
     def from_config(cls, cfg: ModelConfig) -> RidgeBase:
         """An unfitted base with the ``model.base_*`` settings of ``cfg``."""
         return cls(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill, cfg.base_kernel,
-                   cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history, cfg.base_anchor_gain)
+                   cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history, cfg.base_anchor_gain,
+                   cfg.base_anchor_gain_loose_only)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -181,7 +186,8 @@ class RidgeBase(nn.Module):
 
     @torch.no_grad()
     def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
-            template: torch.Tensor | None = None, history: torch.Tensor | None = None) -> dict[str, float]:
+            template: torch.Tensor | None = None, history: torch.Tensor | None = None,
+            loose: bool = False) -> dict[str, float]:
         """Fit one garment.
 
         Args:
@@ -192,6 +198,8 @@ class RidgeBase(nn.Module):
             mask: (V, 1, H, W) the garment template's silhouette (the body's is where any body image is
                 not zero: body images are rendered through one fixed raster).
             template: (V, 3, H, W) the rest garment's image; needed with ``anchor``.
+            loose: whether the garment hangs free of the body (skirt, dress); with ``gain_loose_only`` only
+                such a garment gets the anchor gain.
 
         Returns:
             ``frames``, ``components`` and ``train_mae`` (mean |ridge - target| over the garment pixels, image units).
@@ -226,7 +234,7 @@ class RidgeBase(nn.Module):
             b = body.reshape(t, -1)[:, idx].double()
             tpl = template.reshape(-1)[yi].double()
             gain = covered
-            if self.anchor_gain > 0:
+            if self.anchor_gain > 0 and (loose or not self.gain_loose_only):
                 # each pixel and channel follows its body pixel by its least-squares factor, blended with 1
                 bc, yc = b - b.mean(0), y - y.mean(0)
                 var = (bc * bc).mean(0)

@@ -164,6 +164,36 @@ def gen_travel(p, t, v, w):
     p.rot("root", Z, a * 0.35 * np.sin(0.7 * ph))
 
 
+def gen_gait(p, t, v, w):
+    """A walk that uses all three freedoms of the hip, as real gait does and no other kind here: the legs
+    spread (up to 22 degrees each) and cross and turn in and out (up to 17), while the stance sinks slowly
+    into a crouch (hips 0-29, knees 0-40 degrees bent) and back. On anny ``upperleg01.*`` abducts about -y
+    (left) / +y (right) and turns about z."""
+    f = 0.9 * v.speed
+    ph = 2 * np.pi * f * t + v.phase
+    a = v.amplitude * w
+    crouch = a * (0.5 - 0.5 * np.cos(2 * np.pi * 0.45 * v.speed * t + 2 * v.phase))
+    stance = 0.5 - 0.5 * np.cos(2 * np.pi * 0.35 * v.speed * t + 3 * v.phase)
+    _both_legs(
+        p,
+        a * 0.35 * np.sin(ph) + 0.5 * crouch,
+        -a * 0.35 * np.sin(ph) + 0.5 * crouch,
+        a * 0.55 * np.clip(np.sin(ph + 1.2), 0, None) + 0.7 * crouch,
+        a * 0.55 * np.clip(np.sin(ph + 1.2 + np.pi), 0, None) + 0.7 * crouch,
+    )
+    spread = a * (0.25 * stance - 0.03)
+    p.rot("upperleg01.L", -Y, spread + a * 0.17 * np.sin(ph + np.pi / 2))
+    p.rot("upperleg01.R", Y, spread + a * 0.17 * np.sin(ph - np.pi / 2))
+    turn = a * 0.12 * stance * np.cos(v.phase)
+    p.rot("upperleg01.L", Z, turn + a * 0.17 * np.sin(ph + 0.7))
+    p.rot("upperleg01.R", -Z, turn + a * 0.17 * np.sin(ph + 0.7 + np.pi))
+    p.rot("upperarm01.L", -X, -a * 0.3 * np.sin(ph))
+    p.rot("upperarm01.R", -X, a * 0.3 * np.sin(ph))
+    p.rot("spine03", X, 0.2 * crouch)
+    p.rot("spine03", Z, a * 0.08 * np.sin(ph))
+    p.trans[:, 2] += a * 0.012 * np.abs(np.sin(ph)) - 0.1 * crouch
+
+
 GENERATORS: dict[str, Callable] = {
     "walk": gen_walk,
     "run": gen_run,
@@ -173,6 +203,7 @@ GENERATORS: dict[str, Callable] = {
     "twist": gen_twist,
     "dance": gen_dance,
     "travel": gen_travel,
+    "gait": gen_gait,
 }
 
 

@@ -62,7 +62,7 @@ def _methods() -> dict[str, BenchMethod]:
               "template_base": "w/o ridge base", "no_kernel": "w/o kernel (linear anchored ridge base)",
               "no_anchor": "w/o kernel or pixel anchor (plain ridge base)",
               "no_history": "w/o motion history (kernel on the current frame)",
-              "anchor_gain": "with per-pixel anchor gain (0.5)"}
+              "no_anchor_gain": "anchor without gain", "anchor_gain_all": "anchor gain on every garment"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 

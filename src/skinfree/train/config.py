@@ -151,11 +151,12 @@ ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_an
                                  "model.base_anchor_fill": True, "model.base_kernel": 0.0,
                                  "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0,
                                  "render.fov_deg": FOV_DEG, "render.margin": MARGIN, "model.base_history": [],
-                                 "model.base_anchor_gain": 0.0}
+                                 "model.base_anchor_gain": 0.0, "model.base_anchor_gain_loose_only": False}
 # Added keys that change nothing while another setting is off: left out of identities then, whatever their value
 # (a linear ridge is the same model whichever kernel rank the config carries).
 INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),
                                                "model.base_anchor_gain": ("model.base_anchor", False),
+                                               "model.base_anchor_gain_loose_only": ("model.base_anchor_gain", 0.0),
                                                "model.base_kernel_width": ("model.base_kernel", 0.0),
                                                "model.base_kernel_rank": ("model.base_kernel", 0.0),
                                                "model.base_history": ("model.base_kernel", 0.0)}
@@ -180,8 +181,13 @@ def identity_dict(cfg: TrainConfig) -> dict:
         node, last = _node(d, key)
         return node.get(last, ADDED_KEYS.get(key))
 
-    drop = [key for key, old in ADDED_KEYS.items()
-            if get(key) == old or (key in INERT_UNLESS and get(INERT_UNLESS[key][0]) == INERT_UNLESS[key][1])]
+    def inert(key: str) -> bool:  # its switch is off, or is itself inert
+        if key not in INERT_UNLESS:
+            return False
+        switch, off = INERT_UNLESS[key]
+        return get(switch) == off or inert(switch)
+
+    drop = [key for key, old in ADDED_KEYS.items() if get(key) == old or inert(key)]
     for key in drop:  # after all checks: a key may be the switch of another
         node, last = _node(d, key)
         node.pop(last, None)

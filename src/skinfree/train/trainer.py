@@ -215,10 +215,23 @@ def _set_rng_state(s: dict, device: torch.device) -> None:
         torch.cuda.set_rng_state(s["cuda"], device)
 
 
+def template_looseness(ds: Dataset) -> dict[str, bool]:
+    """{template: loose} of the garments a frame dataset (or a subset or cache of one) draws from."""
+    while not hasattr(ds, "cache") and (hasattr(ds, "dataset") or hasattr(ds, "base")):
+        ds = getattr(ds, "dataset", None) or getattr(ds, "base")
+    if not hasattr(ds, "cache"):
+        return {}
+    data = ds.cache.dataset  # type: ignore[attr-defined]
+    return {t: bool(data.template(t).loose) for t in ds.templates}  # type: ignore[attr-defined]
+
+
 @torch.no_grad()
-def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = False) -> dict[str, dict]:
+def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = False,
+                   loose: dict[str, bool] | None = None) -> dict[str, dict]:
     """Fit the network's ridge base (``model.base: ridge``) on every frame of ``ds``, per garment; every
-    process fits the same base from the same frames, so data-parallel replicas agree."""
+    process fits the same base from the same frames, so data-parallel replicas agree. ``loose``: {garment:
+    whether it hangs free of the body}, default read from ``ds``."""
+    loose = template_looseness(ds) if loose is None else loose
     groups: dict[str, list[int]] = {}
     items = [ds[i] for i in range(len(ds))]  # type: ignore[arg-type]
     for i, it in enumerate(items):
@@ -237,7 +250,7 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
                                     f"to use the current frame only)")
             hist = torch.stack([items[i][hkey] for i in idx]).float()
         out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
-                               items[idx[0]][f"template_{modality}"].float(), hist)
+                               items[idx[0]][f"template_{modality}"].float(), hist, loose.get(g, False))
         if not quiet:
             log.info("%s: ridge base for %s from %d frames, %d components, train masked L1 %.5f", modality, g,
                      out[g]["frames"], out[g]["components"], out[g]["train_mae"])
