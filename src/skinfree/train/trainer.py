@@ -226,12 +226,11 @@ def template_looseness(ds: Dataset) -> dict[str, bool]:
 
 
 @torch.no_grad()
-def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = False,
-                   loose: dict[str, bool] | None = None) -> dict[str, dict]:
-    """Fit the network's ridge base (``model.base: ridge``) on every frame of ``ds``, per garment; every
-    process fits the same base from the same frames, so data-parallel replicas agree. ``loose``: {garment:
-    whether it hangs free of the body}, default read from ``ds``."""
-    loose = template_looseness(ds) if loose is None else loose
+def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = False) -> dict[str, dict]:
+    """Fit the network's ridge base (``model.base: ridge``) on every frame of ``ds``, per garment (a loose one
+    as such, :func:`template_looseness`); every process fits the same base from the same frames, so
+    data-parallel replicas agree."""
+    loose = template_looseness(ds)
     groups: dict[str, list[int]] = {}
     items = [ds[i] for i in range(len(ds))]  # type: ignore[arg-type]
     for i, it in enumerate(items):
