@@ -111,6 +111,24 @@ def test_gait_spreads_and_turns_the_legs(body):
     assert turn["walk"] == 0 and np.degrees(turn["gait"]) > 5
 
 
+def test_no_motion_falls_faster_than_gravity(body):
+    """A body can only push on the floor, so its root never accelerates downward faster than g; the jump once
+    snapped from landing into the next crouch at 4 g, and the cloth, which falls at g, flew off it."""
+    from skinfree.motion.generators import GRAVITY
+
+    for kind in motion_names():
+        for seed in range(12):
+            for amplitude in (1.0, 1.35):
+                m = generate_motion(kind, body.bone_names, num_frames=90, seed=seed, amplitude=amplitude)
+                down = np.diff(m.root_translation[:, 2], 2).min() * m.fps**2
+                assert down >= -GRAVITY * 1.001, (kind, seed, amplitude, down)
+    jump = generate_motion("jump", body.bone_names, num_frames=90, seed=7)
+    z = jump.root_translation[:, 2]
+    acc = np.diff(z, 2) * jump.fps**2
+    assert z.max() > 0.05 and z.min() < -0.15  # it still leaves the ground and crouches
+    assert np.isclose(acc.min(), -GRAVITY, atol=1e-6)  # and its flight is ballistic
+
+
 def test_motion_seeds(body):
     a = generate_motion("walk", body.bone_names, num_frames=40, seed=1)
     b = generate_motion("walk", body.bone_names, num_frames=40, seed=1)

@@ -90,19 +90,47 @@ def gen_run(p, t, v, w):
     _walk(p, t, v, w, run=True)
 
 
+GRAVITY = 9.81  # m/s^2
+
+
+def _jump_cycle(t: np.ndarray, period: float, apex: float, start: float) -> tuple[np.ndarray, np.ndarray]:
+    """Root height (m) of a jump that obeys gravity, and its crouch (0-1), at times ``t`` (s).
+
+    Flight is ballistic (``apex`` m above standing, acceleration exactly -g); on the ground the root sinks from
+    landing into a crouch and rises to take-off along a cubic whose acceleration is upward throughout, falling
+    to zero at the bottom. ``start``: the time of the cycle at t=0.
+    """
+    v0 = np.sqrt(2 * GRAVITY * apex)
+    t_flight = 2 * v0 / GRAVITY
+    half = (period - t_flight) / 2  # landing -> bottom, bottom -> take-off
+    tc = (t + start) % period
+    h = np.zeros_like(t)
+    air = tc < t_flight
+    h[air] = v0 * tc[air] - 0.5 * GRAVITY * tc[air] ** 2
+    # time from the nearer of landing / take-off; speed -v0 there, zero at the bottom
+    tau = np.where(tc < t_flight + half, tc - t_flight, period - tc)[~air]
+    h[~air] = -v0 * tau + v0 / half * tau**2 - v0 / (3 * half**2) * tau**3
+    depth = v0 * half / 3
+    return h, np.where(air, 0.0, -h / depth)
+
+
 def gen_jump(p, t, v, w):
-    f = 0.7 * v.speed
-    ph = (f * t + v.phase / (2 * np.pi)) % 1.0
-    # crouch (0-0.35), push-off and flight (0.35-0.7), landing absorb (0.7-1)
-    crouch = np.sin(np.pi * np.clip(ph / 0.35, 0, 1)) * (ph < 0.35)
-    land = np.sin(np.pi * np.clip((ph - 0.7) / 0.3, 0, 1)) * (ph >= 0.7)
-    bend = v.amplitude * w * (0.9 * crouch + 0.6 * land)
-    flight = np.sin(np.pi * np.clip((ph - 0.35) / 0.35, 0, 1)) * ((ph >= 0.35) & (ph < 0.7))
+    """Jumps in place whose root never falls faster than gravity allows (a body can only push on the floor):
+    ballistic flight up to 8 cm x amplitude, a crouch of 20-30 cm between jumps. Each clip starts into the
+    crouch, so the ramp from rest lowers the body before the first take-off."""
+    period = 1 / (0.7 * v.speed)
+    apex = 0.08 * v.amplitude
+    t_flight = 2 * np.sqrt(2 * apex / GRAVITY)
+    bottom = t_flight + (period - t_flight) / 2
+    h, crouch = _jump_cycle(t, period, apex, bottom - 0.25 + (v.phase / (2 * np.pi) - 0.5) * 0.2 * period)
+    bend = 0.9 * v.amplitude * w * crouch
     _both_legs(p, bend * 0.8, bend * 0.8, bend * 1.4, bend * 1.4)
-    arms = v.amplitude * w * (1.2 * flight - 0.4 * crouch)
+    # arms back in the crouch, forward-up from take-off to landing; following the short flight itself swung the
+    # hands at 9 m/s
+    arms = v.amplitude * w * (0.8 - 1.2 * crouch)
     p.rot("upperarm01.L", -X, arms)
     p.rot("upperarm01.R", -X, arms)
-    p.trans[:, 2] += v.amplitude * w * (0.18 * flight - 0.12 * bend / 0.9)
+    p.trans[:, 2] += w * h
 
 
 def gen_arm_raise(p, t, v, w):
