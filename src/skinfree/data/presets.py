@@ -91,8 +91,8 @@ def _preset(name: str) -> Preset:
             [GarmentSpec(g, g) for g in ("tshirt", "pants", "skirt", "dress")],
             {"s0": AVERAGE},
             # 6 procedural kinds x 2 seeds + 12 gaits + 2 windows of CMU 01_01 = 26 training clips per garment;
-            # gait is the one kind that spreads and turns the hips, as real walking does, and the held-out
-            # mocap error still fell from 3 to 6 gait seeds
+            # gait is the one kind that spreads and turns the hips, as real walking does; the held-out mocap
+            # error fell from 3 to 12 gait seeds and is flat from 12 to 17
             _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0, 1]) + _motions(("gait",), range(12))
             + [_window("01_01_jumps", 4.0, n), _window("01_01_jumps", 10.5, n)],  # crouches and jumps
             # held out: CMU subject 131 (no training clip comes from it; its walk window ends before the stylised
