@@ -1,7 +1,8 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes where curve drop ceiling arx root extra] [--draws 6] [--extra-train DATASET] [--threads N]
+        [--probes where curve drop ceiling arx root coverage extra] [--draws 6] [--extra-train DATASET]
+        [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
 position network adds its residual to) in closed form and prints the test split's image error: the 3D distance
@@ -23,6 +24,11 @@ in the clip name) / all.
   tilt, speed, acceleration and spin frame by frame, and the base given them as extra inputs (gravity in the
   body frame; the root's velocity, acceleration and spin over the history lags, each standardised to the
   components' mean spread) in its linear part, its Gaussian part or both.
+- ``coverage``: for each test clip, how far its body images lie from the nearest training frame's (RMS over the
+  body pixels, mm; the images the networks and the base see, so a freedom they do not show counts for nothing),
+  which training clip holds most of those neighbours, and the image error of predicting each frame by its
+  neighbour's garment (a nearest-neighbour regressor); with ``--extra-train``, also with that dataset's
+  training clips among the neighbours.
 - ``extra`` (with ``--extra-train``): the base fitted with the training clips of another dataset added (built
   on this dataset's templates, e.g. ``data generate --garment G --train-motion travel_00 ...`` after copying
   its ``templates/G.npz`` in), on this test split and on the other dataset's own test clips.
@@ -38,7 +44,7 @@ import torch
 
 from _frames import stack_frames
 
-PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "extra")
+PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "coverage", "extra")
 
 
 def main() -> int:
@@ -163,7 +169,8 @@ def main() -> int:
     if "root" in a.probes:
         root(a.data, cfg, tr, te, mask, mm, pix, mocap, g, row, full)
 
-    if "extra" in a.probes:
+    xtr = xte = None
+    if a.extra_train and {"coverage", "extra"} & set(a.probes):
         try:
             xtr = stack_frames(a.extra_train, "train", g, 64, history=lags, encoding=tr["encoding"])
             xte = stack_frames(a.extra_train, "test", g, 64, history=lags, encoding=tr["encoding"])
@@ -174,6 +181,11 @@ def main() -> int:
             print(f"error: {a.extra_train} holds another {g!r} template (copy {a.data}/templates/{g}.npz there "
                   f"before simulating)", file=sys.stderr)
             return 2
+
+    if "coverage" in a.probes:
+        coverage(a.data, g, tr, te, mm, pix, mocap, xtr)
+
+    if "extra" in a.probes:
         xclips = sorted(set(xtr["clip"]))
         more = join(train, take(xtr, np.ones(len(xtr["clip"]), bool)))
         x_test = take(xte, np.ones(len(xte["clip"]), bool))
@@ -182,6 +194,73 @@ def main() -> int:
         print(f"  its test clips ({', '.join(sorted(set(xte['clip'])))}): {float(error(train, x_test).mean()):.2f} -> "
               f"{float(error(more, x_test).mean()):.2f}", flush=True)
     return 0
+
+
+def shown_bones(data: str, garment: str) -> list[tuple[str, float]]:
+    """(bone, share): of the body vertices each bone moves most, the share the garment's body images carry (the
+    rest body inside the garment's frame), for bones the images show only in part; left and right, and the
+    numbered bones of one kind (``toe1-1``, ``toe2-3``: ``toe``), pooled."""
+    import re
+
+    from skinfree.render.image_dataset import RenderCache
+
+    cache = RenderCache(data, resolution=64)
+    shape = next(iter(cache.dataset.manifest["body_shapes"].values()))
+    ids = cache.body_subset(garment, np.asarray(shape, np.float32))
+    body = cache.body
+    main = body.skinning_weights.argmax(1).numpy()
+    shown = np.zeros(len(main), bool)
+    shown[ids] = True
+    out: dict[str, list[int]] = {}
+    for b, name in enumerate(body.bone_names):
+        n = int((main == b).sum())
+        if n:
+            key = re.sub(r"[\d-]+$", "", name.removesuffix(".L").removesuffix(".R"))
+            t = out.setdefault(key, [0, 0])
+            t[0] += int(shown[main == b].sum())
+            t[1] += n
+    return [(k, s / n) for k, (s, n) in out.items() if s < n]
+
+
+def coverage(data: str, garment: str, tr: dict, te: dict, mm: float, pix: torch.Tensor, mocap: torch.Tensor,
+             xtr: dict | None) -> None:
+    """Per test clip: the nearest training frame by body image, and its garment as a prediction."""
+    part = shown_bones(data, garment)
+    print("\ncoverage: the images show only some of the vertices these bones move most (share shown): "
+          + ", ".join(f"{k} {100 * v:.0f} %" for k, v in sorted(part, key=lambda kv: -kv[1]) if v > 0)
+          + "; none of " + (", ".join(k for k, v in part if v == 0) or "-"))
+    body_pix = (tr["body_pos"][0] != tr["body_pos"][1:]).any(2).any(0)  # (V, H, W): pixels the body moves
+
+    def flat(d: dict, key: str, sel: torch.Tensor) -> torch.Tensor:
+        return d[key].permute(0, 2, 1, 3, 4)[:, :, sel].flatten(1)  # (F, 3 * P)
+
+    def nearest(fit: dict, held: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(F,) RMS body-image distance mm to the nearest fit frame, and that frame's index."""
+        d = torch.cdist(flat(held, "body_pos", body_pix), flat(fit, "body_pos", body_pix))
+        best, idx = d.min(1)
+        return best / float(body_pix.sum()) ** 0.5 * mm, idx
+
+    def garment_error(fit: dict, held: dict, idx: torch.Tensor) -> torch.Tensor:
+        """(F,) image error mm of predicting each held frame by its neighbour's garment image."""
+        return (fit["target_pos"][idx] - held["target_pos"]).norm(dim=2)[:, pix].mean(1) * mm
+
+    fits = [("training", tr)]
+    if xtr is not None:
+        fits.append(("+ extra", {k: np.concatenate([tr[k], xtr[k]]) if isinstance(tr[k], np.ndarray) else
+                                 torch.cat([tr[k], xtr[k]]) for k in ("body_pos", "target_pos", "clip")}))
+    print(f"  nearest training frame by body image ({int(body_pix.sum())} body pixels): RMS distance mm, "
+          "the clip most neighbours come from, the image error mm of its garment as the prediction")
+    for name, fit in fits:
+        best, idx = nearest(fit, te)
+        err = garment_error(fit, te, idx)
+        print(f"  from the {name} clips:")
+        for c in sorted(set(te["clip"])):
+            sel = torch.from_numpy(te["clip"] == c)
+            src, n = np.unique(fit["clip"][idx[sel].numpy()], return_counts=True)
+            top = src[np.argmax(n)].split("__")[-1]
+            print(f"    {c.split('__')[-1]}{' (mocap)' if bool(mocap[sel][0]) else ''}: {float(best[sel].mean()):.1f} mm, "
+                  f"{100 * n.max() / n.sum():.0f} % from {top}, neighbour's garment {float(err[sel].mean()):.1f} mm",
+                  flush=True)
 
 
 def root_motion(data: str, clips, lags: tuple[int, ...]) -> dict:
@@ -301,9 +380,10 @@ def arx(tr: dict, te: dict, mask: torch.Tensor, mm: float, pix: torch.Tensor, mo
     x, xh = tr["body_pos"].reshape(len(b_tr), -1)[:, xi], te["body_pos"].reshape(len(b_te), -1)[:, xi]
     y = (tr["target_pos"] - b_tr).reshape(len(b_tr), -1)[:, yi]
     mx, my = x.mean(0), y.mean(0)
-    k = 32
-    vx = torch.linalg.svd(x - mx, full_matrices=False)[2][:k]
-    vy = torch.linalg.svd(y - my, full_matrices=False)[2][:k]
+    vx = torch.linalg.svd(x - mx, full_matrices=False)[2]
+    vy = torch.linalg.svd(y - my, full_matrices=False)[2]
+    k = min(32, len(vx), len(vy))  # a small dataset has fewer frames than components
+    vx, vy = vx[:k], vy[:k]
     z, zh, gc = (x - mx) @ vx.T, (xh - mx) @ vx.T, (y - my) @ vy.T
     one = torch.ones(len(z), 1, dtype=z.dtype)
 
