@@ -258,7 +258,8 @@ def coverage(data: str, garment: str, tr: dict, te: dict, mm: float, pix: torch.
             sel = torch.from_numpy(te["clip"] == c)
             src, n = np.unique(fit["clip"][idx[sel].numpy()], return_counts=True)
             top = src[np.argmax(n)].split("__")[-1]
-            print(f"    {c.split('__')[-1]}{' (mocap)' if bool(mocap[sel][0]) else ''}: {float(best[sel].mean()):.1f} mm, "
+            tag = " (mocap)" if bool(mocap[sel][0]) else ""
+            print(f"    {c.split('__')[-1]}{tag}: {float(best[sel].mean()):.1f} mm, "
                   f"{100 * n.max() / n.sum():.0f} % from {top}, neighbour's garment {float(err[sel].mean()):.1f} mm",
                   flush=True)
 
