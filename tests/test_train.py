@@ -77,7 +77,8 @@ def test_kill_and_resume_matches_uninterrupted(tmp_path):
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), m
     sa = load_checkpoint(ref / "nrm")[2]
     sb = load_checkpoint(tmp_path / "cut" / "nrm")[2]
-    assert [h["mae"] for h in sa["history"]] == [h["mae"] for h in sb["history"]]
+    # the weights are bitwise equal (above); an evaluation's float sums can round differently by CPU (seen: 1e-7)
+    assert [h["mae"] for h in sa["history"]] == pytest.approx([h["mae"] for h in sb["history"]], rel=1e-6, abs=0)
 
 
 KILL_SCRIPT = """
