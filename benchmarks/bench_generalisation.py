@@ -173,7 +173,8 @@ def main() -> int:
     if a.extra_train and {"coverage", "extra"} & set(a.probes):
         try:
             xtr = stack_frames(a.extra_train, "train", g, 64, history=lags, encoding=tr["encoding"])
-            xte = stack_frames(a.extra_train, "test", g, 64, history=lags, encoding=tr["encoding"])
+            if "extra" in a.probes:  # coverage needs only the training clips
+                xte = stack_frames(a.extra_train, "test", g, 64, history=lags, encoding=tr["encoding"])
         except SkinfreeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -209,16 +210,12 @@ def shown_bones(data: str, garment: str) -> list[tuple[str, float]]:
     ids = cache.body_subset(garment, np.asarray(shape, np.float32))
     body = cache.body
     main = body.skinning_weights.argmax(1).numpy()
-    shown = np.zeros(len(main), bool)
-    shown[ids] = True
-    out: dict[str, list[int]] = {}
+    bones = len(body.bone_names)
+    total, shown = np.bincount(main, minlength=bones), np.bincount(main[ids], minlength=bones)
+    out: dict[str, np.ndarray] = {}
     for b, name in enumerate(body.bone_names):
-        n = int((main == b).sum())
-        if n:
-            key = re.sub(r"[\d-]+$", "", name.removesuffix(".L").removesuffix(".R"))
-            t = out.setdefault(key, [0, 0])
-            t[0] += int(shown[main == b].sum())
-            t[1] += n
+        key = re.sub(r"[\d-]+$", "", name.removesuffix(".L").removesuffix(".R"))
+        out[key] = out.get(key, 0) + np.array([shown[b], total[b]])
     return [(k, s / n) for k, (s, n) in out.items() if s < n]
 
 
@@ -231,12 +228,12 @@ def coverage(data: str, garment: str, tr: dict, te: dict, mm: float, pix: torch.
           + "; none of " + (", ".join(k for k, v in part if v == 0) or "-"))
     body_pix = (tr["body_pos"][0] != tr["body_pos"][1:]).any(2).any(0)  # (V, H, W): pixels the body moves
 
-    def flat(d: dict, key: str, sel: torch.Tensor) -> torch.Tensor:
-        return d[key].permute(0, 2, 1, 3, 4)[:, :, sel].flatten(1)  # (F, 3 * P)
+    def flat(d: dict) -> torch.Tensor:
+        return d["body_pos"].permute(0, 2, 1, 3, 4)[:, :, body_pix].flatten(1)  # (F, 3 * P)
 
     def nearest(fit: dict, held: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """(F,) RMS body-image distance mm to the nearest fit frame, and that frame's index."""
-        d = torch.cdist(flat(held, "body_pos", body_pix), flat(fit, "body_pos", body_pix))
+        d = torch.cdist(flat(held), flat(fit))
         best, idx = d.min(1)
         return best / float(body_pix.sum()) ** 0.5 * mm, idx
 
