@@ -38,6 +38,7 @@ model:
   base_history: [3, 9]        # beyond the paper: the kernel also sees the recent motion
   base_anchor_gain: 0.5        # beyond the paper: a loose garment's pixel follows its body pixel by a fitted factor
   base_anchor_gain_loose_only: true
+  base_garment_bones: false     # beyond the paper: the ridge base weighs body pixels by the garment's bones
 data:
   val_split: test
   val_max_frames: 64

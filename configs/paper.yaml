@@ -38,6 +38,7 @@ model:
   base_history: []
   base_anchor_gain: 0.0
   base_anchor_gain_loose_only: false
+  base_garment_bones: false
 data:
   val_split: test
   val_max_frames: 256

@@ -546,3 +546,75 @@ def test_a_dataset_without_earlier_frames_is_one_line_for_a_base_that_looks_back
     run = train(tiny("iterations=1", "val_every=1", "ckpt_every=1", "model.base_history=[]"),
                 SyntheticFrames(8, 16, history=()), None, tmp_path / "b", modality="pos", quiet=True)
     assert load_run(run)[0]["pos"].ridge.lags("shirt") == ()
+
+
+def test_garment_bone_weight_keeps_the_base_off_body_pixels_the_garment_does_not_follow():
+    """Pixels of weight 0 cannot move the base's output; weight 1 everywhere is the unweighted base; the base
+    asks for the weight it needs and checks its shape."""
+    from skinfree.model.linear_base import RidgeBase
+
+    g = torch.Generator().manual_seed(0)
+    t, shape = 40, (2, 3, 8, 8)
+    body = torch.zeros(t, *shape)
+    body[..., 1:7, 1:7] = 0.3 + 0.4 * torch.rand(t, 2, 3, 6, 6, generator=g)
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 2:6, 2:6] = 1
+    target = (0.5 * body + 0.1 * body.flip(-1)) * mask
+    template = torch.full(shape, 0.4) * mask
+    weight = torch.ones(2, 1, 8, 8)
+    weight[..., :, 5:] = 0  # say a forearm: the garment has no skinning on it
+    held = body[30:].clone()
+    moved = held.clone()
+    moved[..., 1:7, 5:7] = moved[..., 1:7, 5:7].flip(0)  # other frames' forearms
+    outs = {}
+    for name, w, kernel in (("none", None, 0.0), ("ones", torch.ones(2, 1, 8, 8), 0.0), ("bones", weight, 0.0),
+                            ("bones_kernel", weight, 3.0)):
+        rb = RidgeBase(components=6, lam=1e-3, anchor=True, kernel=kernel, garment_bones=w is not None)
+        rb.fit("shirt", body[:30], target[:30], mask, template, body_weight=w)
+        outs[name] = (rb(["shirt"] * 10, held), rb(["shirt"] * 10, moved))
+    torch.testing.assert_close(outs["ones"][0], outs["none"][0], atol=1e-5, rtol=0)
+    assert (outs["none"][0] - outs["none"][1]).abs().max() > 1e-3  # unweighted, the forearm steers it
+    # weighted, it cannot, except through the anchor of the garment pixels whose nearest body pixel is there
+    anchored_there = torch.zeros(2, 3, 8, 8, dtype=torch.bool)
+    anchored_there[..., 2:6, 5:6] = True
+    for name in ("bones", "bones_kernel"):
+        a, b = outs[name]
+        assert (a - b)[:, ~anchored_there].abs().max() < 1e-5
+    with pytest.raises(SkinfreeError, match="needs their weight image"):
+        RidgeBase(components=6, lam=1e-3, garment_bones=True).fit("shirt", body[:30], target[:30], mask)
+    with pytest.raises(SkinfreeError, match="body pixel weight"):
+        RidgeBase(components=6, lam=1e-3).fit("shirt", body[:30], target[:30], mask, body_weight=weight[:1])
+    with pytest.raises(SkinfreeError, match="needs model.base=ridge"):
+        tiny("model.base=template", "model.base_anchor=false", "model.base_kernel=0", "model.base_garment_bones=true")
+    rb = RidgeBase.from_config(tiny("model.base=ridge", "model.base_garment_bones=true").model)
+    assert rb.garment_bones and not rb.for_modality("nrm").garment_bones  # positions only
+
+
+def test_a_run_on_the_garments_bones_trains_and_its_weight_image_is_the_garments_skinning(tiny_dataset_dir, tmp_path):
+    from skinfree.body.skinning import garment_bones, nearest_skinning_weights
+    from skinfree.render.image_dataset import RenderCache
+    from skinfree.train import train_run
+
+    cache = RenderCache(tiny_dataset_dir, resolution=16)
+    tpl = cache.dataset.template_names[0]
+    shape = np.asarray(next(iter(cache.dataset.manifest["body_shapes"].values())), np.float32)
+    w = cache.garment_bone_weight(tpl, shape)
+    body_mask = cache.body_renderer(tpl, shape).mask
+    assert w.shape == body_mask.shape and float(w.min()) >= 0 and float(w.max()) <= 1
+    assert float(w[body_mask < 0.5].abs().max()) == 0  # nothing off the body
+    assert float(w[body_mask > 0.5].max()) > 0.99  # the torso under the shirt
+    # the shirt's bones, by its own nearest-vertex skinning: a bone that carries none of it weighs nothing
+    body = cache.body
+    gw = nearest_skinning_weights(cache.template_vertices(tpl), cache.rest_body(shape), body.skinning_weights)
+    bones = set(garment_bones(gw, body.bone_parents).tolist())
+    other = [j for j in range(len(body.bone_names)) if j not in bones]
+    only_other = torch.zeros(body.num_vertices, 1)
+    only_other[body.skinning_weights[:, other].sum(1) > 0.999] = 1  # vertices skinned wholly to other bones
+    with torch.no_grad():
+        theirs = cache.body_renderer(tpl, shape)(only_other)[0] > 0.999
+    assert bool(theirs.any()) and float(w[theirs].max()) < 1e-3
+    over = TINY + ["iterations=2", "val_every=2", "ckpt_every=2", "data.val_max_frames=4", "model.base=ridge",
+                   "model.base_components=4", "model.base_anchor=true", "model.base_garment_bones=true"]
+    run = train_run(tmp_path / "run", tiny_dataset_dir, None, over, resume=False, modality="pos")
+    models, saved = load_run(run)
+    assert saved.model.base_garment_bones and models["pos"].ridge.garments == [tpl]

@@ -23,6 +23,8 @@ so the ablated model trains and is evaluated exactly like ours:
   the least-squares factor (``model.base_anchor_gain``); on tight garments it equals ours.
 - ``anchor_gain_all`` (anchor gain on every garment): the gain applies to tight garments too
   (``model.base_anchor_gain_loose_only=false``); on loose garments it equals ours.
+- ``garment_bones`` (ridge base on the garment's bones; beyond ours): the ridge base's components weigh each
+  body pixel by the share of its skinning on the bones that carry the garment (``model.base_garment_bones``).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_history": ["model.base_history=[]"],
     "no_anchor_gain": ["model.base_anchor_gain=0"],
     "anchor_gain_all": ["model.base_anchor_gain_loose_only=false"],
+    "garment_bones": ["model.base_garment_bones=true"],
 }
 
 

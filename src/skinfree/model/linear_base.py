@@ -49,6 +49,15 @@ changes since those earlier frames, so one pose reached while rising and while f
 garments (a skirt lags behind the legs). The linear part keeps to the current frame. Benchmark test frames
 (``benchmarks/bench_kernel_cv.py --history 3 9``), mean image error in mm, all test clips, without -> with:
 dress 38.2 -> 37.4, skirt 27.9 -> 27.2, pants 31.5 -> 30.6, t-shirt 16.9 -> 16.7.
+
+With ``garment_bones`` (``model.base_garment_bones``) each body pixel counts in the components by the share of
+its skinning on the bones that carry the garment (its nearest-body-vertex skinning), so the forearms and hands
+beside a dress no longer steer it. They are a fifth of the dress's body pixels and the larger part of their
+variance, and real motion capture holds its arms in ways no training clip does: the held-out CMU walk's nearest
+training frame by body image differs most in the forearms and wrists (45-51 degrees). The anchor is unchanged.
+Benchmark dress, test image error in mm, procedural / mocap: 30.12 / 41.91 -> 29.29 / 40.21; held-out groups of
+training clips: 24.08 -> 23.73, 8 of 9 groups lower; RMSE through the networks and fusion: 46.84 -> 45.20 (the
+README's ablation ``garment_bones``).
 """
 
 from __future__ import annotations
@@ -130,8 +139,10 @@ class RidgeBase(nn.Module):
 
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
                  kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0,
-                 history: Iterable[int] = (), anchor_gain: float = 0.0, gain_loose_only: bool = False) -> None:
+                 history: Iterable[int] = (), anchor_gain: float = 0.0, gain_loose_only: bool = False,
+                 garment_bones: bool = False) -> None:
         super().__init__()
+        self.garment_bones = bool(garment_bones)
         if not 0.0 <= anchor_gain <= 1.0:
             raise SkinfreeError(f"the anchor gain blend must be in [0, 1], got {anchor_gain}")
         self.anchor_gain = float(anchor_gain)
@@ -150,7 +161,7 @@ class RidgeBase(nn.Module):
         """An unfitted base with the ``model.base_*`` settings of ``cfg``."""
         return cls(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill, cfg.base_kernel,
                    cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history, cfg.base_anchor_gain,
-                   cfg.base_anchor_gain_loose_only)
+                   cfg.base_anchor_gain_loose_only, cfg.base_garment_bones)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -174,8 +185,10 @@ class RidgeBase(nn.Module):
                     self.register_buffer(name, torch.empty(v.shape, dtype=v.dtype))
 
     def for_modality(self, modality: str) -> "RidgeBase":
-        """Keep what this modality's base uses (the anchor and the history serve positions only); returns self."""
+        """Keep what this modality's base uses (the anchor, the history and the garment's bones serve positions
+        only); returns self."""
         self.anchor = self.anchor and anchors(modality)
+        self.garment_bones = self.garment_bones and modality == "pos"
         if not takes_history(modality):
             self.history = ()
         return self
@@ -187,7 +200,7 @@ class RidgeBase(nn.Module):
     @torch.no_grad()
     def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
             template: torch.Tensor | None = None, history: torch.Tensor | None = None,
-            loose: bool = False) -> dict[str, float]:
+            loose: bool = False, body_weight: torch.Tensor | None = None) -> dict[str, float]:
         """Fit one garment.
 
         Args:
@@ -200,6 +213,9 @@ class RidgeBase(nn.Module):
             template: (V, 3, H, W) the rest garment's image; needed with ``anchor``.
             loose: whether the garment hangs free of the body (skirt, dress); with ``gain_loose_only`` only
                 such a garment gets the anchor gain.
+            body_weight: (V, 1, H, W) in [0, 1], how much each body pixel counts in the components (None: all
+                alike); with ``garment_bones`` the share of its skinning on the bones that carry the garment
+                (:meth:`~skinfree.render.image_dataset.RenderCache.garment_bone_weight`), which it then needs.
 
         Returns:
             ``frames``, ``components`` and ``train_mae`` (mean |ridge - target| over the garment pixels, image units).
@@ -208,6 +224,12 @@ class RidgeBase(nn.Module):
         if t < 2:
             raise SkinfreeError(f"the ridge base of {garment!r} needs at least 2 training frames, got {t}")
         history = self._check_history(garment, history, body)
+        if self.garment_bones and body_weight is None:
+            raise SkinfreeError(f"the ridge base of {garment!r} reads the garment's bones only "
+                                "(model.base_garment_bones) and needs their weight image")
+        if body_weight is not None and tuple(body_weight.shape) != (body.shape[1], 1, *body.shape[3:]):
+            raise SkinfreeError(f"the body pixel weight of {garment!r} must be {(body.shape[1], 1, *body.shape[3:])}, "
+                                f"got {tuple(body_weight.shape)}")
         if self.kernel > 0 and t > KERNEL_MAX_FRAMES:
             keep = torch.linspace(0, t - 1, KERNEL_MAX_FRAMES).round().long()
             body, target, t = body[keep], target[keep], KERNEL_MAX_FRAMES
@@ -246,8 +268,11 @@ class RidgeBase(nn.Module):
             y = y - (gain * b + const)
         mx, my = x.mean(0), y.mean(0)
         k = max(1, min(self.components, t - 1, x.shape[1]))
-        _, _, vt = torch.linalg.svd(x - mx, full_matrices=False)
-        basis = vt[:k].T.contiguous()
+        pw = None if body_weight is None else \
+            body_weight.expand(-1, body.shape[2], -1, -1).reshape(-1)[xi].double().clamp(0, 1)
+        _, _, vt = torch.linalg.svd(x - mx if pw is None else (x - mx) * pw, full_matrices=False)
+        # weighting the pixels before the SVD and folding the weight into the basis leaves forward unchanged
+        basis = (vt[:k].T if pw is None else vt[:k].T * pw[:, None]).contiguous()
         z = (x - mx) @ basis
         reg = self.lam * float((z * z).sum(0).mean()) + 1e-12
         values = {"x_index": xi, "y_index": yi, "mean_x": mx.float(), "basis": basis.float(), "mean_y": my.float()}

@@ -62,7 +62,8 @@ def _methods() -> dict[str, BenchMethod]:
               "template_base": "w/o ridge base", "no_kernel": "w/o kernel (linear anchored ridge base)",
               "no_anchor": "w/o kernel or pixel anchor (plain ridge base)",
               "no_history": "w/o motion history (kernel on the current frame)",
-              "no_anchor_gain": "anchor without gain", "anchor_gain_all": "anchor gain on every garment"}
+              "no_anchor_gain": "anchor without gain", "anchor_gain_all": "anchor gain on every garment",
+              "garment_bones": "ridge base on the garment's bones"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 

@@ -246,6 +246,24 @@ class RenderCache:
             self._mem[key] = body_vertex_subset(self.rest_body(shape), self.body.faces, self.cameras(template))
         return self._mem[key]
 
+    def garment_bone_weight(self, template: str, body_shape: np.ndarray | None) -> torch.Tensor:
+        """(V, 1, H, W) per body-image pixel, the share of its skinning on the bones that carry the garment
+        (nearest-body-vertex skinning of the template, :func:`~skinfree.body.skinning.garment_bones`): 1 on the
+        torso under a dress, 0 on the forearms and hands beside it, 0 outside the body."""
+        from skinfree.body.skinning import garment_bones, nearest_skinning_weights
+
+        shape = self.body.default_shape() if body_shape is None else np.asarray(body_shape, np.float32)
+        key = ("gbw", template, _shape_key(shape))
+        if key not in self._mem:
+            body, t = self.body, self.dataset.template(template)
+            w = nearest_skinning_weights(self.template_vertices(template), self.rest_body(t.body_shape),
+                                         body.skinning_weights)
+            bones = torch.from_numpy(garment_bones(w, getattr(body, "bone_parents", None)))
+            share = body.skinning_weights[:, bones].sum(1, keepdim=True).float()
+            with torch.no_grad():
+                self._mem[key] = self.body_renderer(template, shape)(share)[0].clamp(0, 1)
+        return self._mem[key]
+
     def template_images(self, template: str) -> dict[str, torch.Tensor]:
         """``template_pos``, ``template_nrm`` (V, 3, H, W) and ``mask`` (V, 1, H, W) of the rest garment."""
         key = ("timg", template)

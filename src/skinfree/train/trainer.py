@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+import numpy as np
 import torch
 import torch.distributed as tdist
 from torch.utils.data import DataLoader, Dataset
@@ -215,11 +216,17 @@ def _set_rng_state(s: dict, device: torch.device) -> None:
         torch.cuda.set_rng_state(s["cuda"], device)
 
 
-def template_looseness(ds: Dataset) -> dict[str, bool]:
-    """{template: loose} of the garments a frame dataset (or a subset or cache of one) draws from."""
+def _frame_dataset(ds: Dataset):
+    """The frame dataset with a render cache under a subset or cache of one (None: none)."""
     while not hasattr(ds, "cache") and (hasattr(ds, "dataset") or hasattr(ds, "base")):
         ds = getattr(ds, "dataset", None) or getattr(ds, "base")
-    if not hasattr(ds, "cache"):
+    return ds if hasattr(ds, "cache") else None
+
+
+def template_looseness(ds: Dataset) -> dict[str, bool]:
+    """{template: loose} of the garments a frame dataset (or a subset or cache of one) draws from."""
+    ds = _frame_dataset(ds)
+    if ds is None:
         return {}
     data = ds.cache.dataset  # type: ignore[attr-defined]
     return {t: bool(data.template(t).loose) for t in ds.templates}  # type: ignore[attr-defined]
@@ -248,8 +255,17 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
                                     f"earlier frames); this dataset's items have none (set model.base_history=[] "
                                     f"to use the current frame only)")
             hist = torch.stack([items[i][hkey] for i in idx]).float()
+        weight = None
+        if net.ridge.garment_bones:  # type: ignore[union-attr]
+            fds = _frame_dataset(ds)
+            if fds is None:
+                raise SkinfreeError("model.base_garment_bones needs a rendered dataset (its body raster and "
+                                    "skinning); set model.base_garment_bones=false")
+            # on the body raster of the garment's first clip's shape (a garment's clips may differ in shape)
+            info = next(i for i in map(fds.cache.clip_info, fds.clip_ids) if i["template"] == g)  # type: ignore
+            weight = fds.cache.garment_bone_weight(g, np.asarray(info["body_shape"], np.float32))  # type: ignore
         out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
-                               items[idx[0]][f"template_{modality}"].float(), hist, loose.get(g, False))
+                               items[idx[0]][f"template_{modality}"].float(), hist, loose.get(g, False), weight)
         if not quiet:
             log.info("%s: ridge base for %s from %d frames, %d components, train masked L1 %.5f", modality, g,
                      out[g]["frames"], out[g]["components"], out[g]["train_mae"])
