@@ -55,9 +55,9 @@ its skinning on the bones that carry the garment (its nearest-body-vertex skinni
 beside a dress no longer steer it. They are a fifth of the dress's body pixels and the larger part of their
 variance, and real motion capture holds its arms in ways no training clip does: the held-out CMU walk's nearest
 training frame by body image differs most in the forearms and wrists (45-51 degrees). The anchor is unchanged.
-Benchmark dress, test image error in mm, procedural / mocap: 30.12 / 41.91 -> 29.29 / 40.21; held-out groups of
-training clips: 24.08 -> 23.73, 8 of 9 groups lower; RMSE through the networks and fusion: 46.84 -> 45.20 (the
-README's ablation ``garment_bones``).
+Benchmark dress, test image error in mm, procedural / mocap: 29.22 / 42.89 -> 28.29 / 40.86; RMSE through the
+networks and fusion: 46.84 -> 45.20 (the README's ablation ``garment_bones``, with its validation on held-out
+groups of training clips).
 """
 
 from __future__ import annotations
