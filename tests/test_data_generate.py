@@ -89,12 +89,15 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", MICRO, str(out)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 240
-    while time.time() < deadline and not list((out / "clips").glob("*.npz")):
+    def finished():  # pathlib's glob matches the dot-named temporaries too
+        return [p for p in (out / "clips").glob("*.npz") if not p.name.startswith(".")]
+
+    while time.time() < deadline and not finished():
         time.sleep(0.2)
-    assert list((out / "clips").glob("*.npz")), "no clip finished before the kill"
+    assert finished(), "no clip finished before the kill"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    first = {p.name: p.read_bytes() for p in (out / "clips").glob("*.npz")}
+    first = {p.name: p.read_bytes() for p in finished()}
     assert 1 <= len(first) < 4
     subprocess.run([sys.executable, "-c", MICRO, str(out)], env=env, check=True, capture_output=True)
     ds = GarmentDataset(out)

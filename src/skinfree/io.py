@@ -4,6 +4,7 @@ one-line :class:`SkinfreeError`."""
 from __future__ import annotations
 
 import contextlib
+import glob
 import io
 import json
 import os
@@ -39,6 +40,21 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def remove_stale_temps(path: str | os.PathLike) -> int:
+    """Remove the temporaries a killed writer of ``path`` left behind (a SIGKILL skips :func:`atomic_path`'s
+    cleanup). Only for targets that one process owns: another writer's live temporary would go too.
+
+    Returns how many were removed.
+    """
+    path = Path(path)
+    if not path.parent.is_dir():
+        return 0
+    stale = list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp{glob.escape(path.suffix)}"))
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return len(stale)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

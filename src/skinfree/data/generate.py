@@ -24,7 +24,7 @@ from skinfree.garments.builtin import builtin_names, make_builtin
 from skinfree.garments.fitting import refit_template
 from skinfree.garments.importer import MESH_SUFFIXES, import_garment
 from skinfree.garments.template import GarmentTemplate, template_path
-from skinfree.io import atomic_save_npz, atomic_write_json, read_json
+from skinfree.io import atomic_save_npz, atomic_write_json, read_json, remove_stale_temps
 from skinfree.motion import MotionClip, builtin_mocap_names, builtin_mocap_path, generate_motion, import_motion
 from skinfree.motion.generators import parse_motion_name
 from skinfree.motion.importer import is_mocap_source
@@ -264,6 +264,7 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
     torch.set_num_threads(1)
     ds = GarmentDataset(root)
     info = ds.planned_clips[cid]
+    remove_stale_temps(ds.clip_path(cid))  # one worker owns a clip, so what is there is a killed run's
     body = get_body(ds.manifest["body"])
     shape = ds.body_shape(info["shape_id"])
     motion = clip_motion(info, body)

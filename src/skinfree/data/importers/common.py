@@ -42,7 +42,7 @@ from skinfree.data.realism import update_realism
 from skinfree.errors import SkinfreeError
 from skinfree.garments.template import GarmentTemplate, template_path
 from skinfree.geometry.sdf import BodySDF
-from skinfree.io import atomic_save_npz, atomic_write_json, read_json
+from skinfree.io import atomic_save_npz, atomic_write_json, read_json, remove_stale_temps
 from skinfree.sim.quality import frame_quality
 
 # A garment whose vertices lie farther than this (median, metres) from the body was not simulated on it.
@@ -427,6 +427,7 @@ def import_dataset(reader: Reader, source: str | os.PathLike, out: str | os.Path
     bar = tqdm(todo, desc=f"importing {reader.format}", unit="clip", disable=not progress, dynamic_ncols=True)
     for cid in bar:
         info = clips[cid]
+        remove_stale_temps(ds.clip_path(cid))
         s = _stored_sequence(info, manifest["body_shapes"])
         data = reader.load(s, body)
         idx = _frames(len(data.poses), opts)
