@@ -89,6 +89,7 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", MICRO, str(out)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 240
+
     def finished():  # pathlib's glob matches the dot-named temporaries too
         return [p for p in (out / "clips").glob("*.npz") if not p.name.startswith(".")]
 

@@ -3,15 +3,15 @@ are swept."""
 
 from __future__ import annotations
 
-import pytest
-
-from skinfree.errors import SkinfreeError
 import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_path, read_bytes, read_text, remove_stale_temps
 
 
