@@ -17,6 +17,11 @@ import numpy as np
 from skinfree.errors import SkinfreeError
 
 
+def _temp_affixes(path: Path) -> tuple[str, str]:
+    """How :func:`atomic_path` names the temporaries of ``path`` (dot-named, so listings skip them)."""
+    return f".{path.name}.", ".tmp" + path.suffix
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
@@ -25,7 +30,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    prefix, suffix = _temp_affixes(path)
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -49,9 +55,8 @@ def remove_stale_temps(path: str | os.PathLike) -> int:
     Returns how many were removed.
     """
     path = Path(path)
-    if not path.parent.is_dir():
-        return 0
-    stale = list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp{glob.escape(path.suffix)}"))
+    prefix, suffix = _temp_affixes(path)
+    stale = list(path.parent.glob(f"{glob.escape(prefix)}*{glob.escape(suffix)}"))
     for p in stale:
         p.unlink(missing_ok=True)
     return len(stale)
