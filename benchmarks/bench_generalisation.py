@@ -1,8 +1,8 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes where curve drop ceiling arx root coverage extra] [--draws 6] [--extra-train DATASET]
-        [--threads N]
+        [--probes where curve drop ceiling arx root mirror velocity coverage extra] [--draws 6]
+        [--extra-train DATASET] [--components K] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
 position network adds its residual to) in closed form and prints the test split's image error: the 3D distance
@@ -24,6 +24,14 @@ in the clip name) / all.
   tilt, speed, acceleration and spin frame by frame, and the base given them as extra inputs (gravity in the
   body frame; the root's velocity, acceleration and spin over the history lags, each standardised to the
   components' mean spread) in its linear part, its Gaussian part or both.
+- ``mirror``: the training frames also enter mirrored left to right (x = 0 is the body's plane of symmetry:
+  each view's images flipped, x negated; the garment's *displacement* from its template is mirrored, since a
+  draped template is not symmetric); a pixel whose mirror falls outside the body's or the garment's cover takes
+  the nearest one inside. Printed first: how far the rest body and the template are from their own mirrors.
+- ``velocity``: the body's change since the history lags read linearly, where the Gaussian part fades: in the
+  base's linear part (``model.base_history_linear`` 1 and 3), and as a per-pixel term (each garment pixel moves
+  with its anchor body pixel's change by a per-pixel ridge, damping 0.1 and 1 times the mean feature variance;
+  the base fits what remains).
 - ``coverage``: for each test clip, how far its body images lie from the nearest training frame's (RMS over the
   body pixels, mm; the images the networks and the base see, so a freedom they do not show counts for nothing),
   which training clip holds most of those neighbours, and the image error of predicting each frame by its
@@ -44,7 +52,7 @@ import torch
 
 from _frames import stack_frames
 
-PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "coverage", "extra")
+PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "coverage", "extra")
 
 
 def main() -> int:
@@ -54,6 +62,7 @@ def main() -> int:
     ap.add_argument("--probes", nargs="+", choices=PROBES, default=list(PROBES))
     ap.add_argument("--draws", type=int, default=6, help="random clip subsets per size (curve)")
     ap.add_argument("--extra-train", help="a dataset on the same templates whose training clips the extra probe adds")
+    ap.add_argument("--components", type=int, help="the base's principal components (default: the CPU config's)")
     ap.add_argument("--threads", type=int)
     a = ap.parse_args()
     if "extra" in a.probes and not a.extra_train:
@@ -65,6 +74,7 @@ def main() -> int:
     from skinfree.errors import SkinfreeError
     from skinfree.model.config import cpu_model_config
     from skinfree.model.linear_base import RidgeBase
+    from skinfree.render.image_dataset import RenderCache
     from skinfree.threads import set_threads
 
     set_threads(a.threads)
@@ -72,6 +82,8 @@ def main() -> int:
         print("--draws must be at least 1", file=sys.stderr)
         return 2
     cfg = cpu_model_config()
+    if a.components:
+        cfg.base_components = a.components
     lags = tuple(cfg.history_lags())
     g = a.garment
     try:
@@ -92,14 +104,21 @@ def main() -> int:
     def join(*parts: dict) -> dict:
         return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
 
+    loose = bool(RenderCache(a.data, resolution=64).dataset.template(g).loose)
+
+    def predict(fit: dict, held: dict, base_cfg=None) -> torch.Tensor:
+        """(F, V, 3, H, W) the held frames' images under the base (``base_cfg``, default the CPU config's) fitted
+        on the fit frames."""
+        r = RidgeBase.from_config(base_cfg or cfg).for_modality("pos")
+        r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"),
+              loose)
+        n = len(held["body_pos"])
+        return torch.cat([r([g] * len(s), held["body_pos"][s], held["body_pos_history"][s] if lags else None)
+                          for s in torch.arange(n).split(64)])
+
     def pixel_error(fit: dict, held: dict) -> torch.Tensor:
         """(F, P) error mm at the garment pixels of the held frames under the base fitted on the fit frames."""
-        r = RidgeBase.from_config(cfg)
-        r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"))
-        n = len(held["body_pos"])
-        pred = torch.cat([r([g] * len(s), held["body_pos"][s], held["body_pos_history"][s] if lags else None)
-                          for s in torch.arange(n).split(64)])
-        return (pred - held["target_pos"]).norm(dim=2)[:, pix].double() * mm
+        return (predict(fit, held) - held["target_pos"]).norm(dim=2)[:, pix].double() * mm
 
     def error(fit: dict, held: dict) -> torch.Tensor:
         """(F,) image error mm of the held frames."""
@@ -168,6 +187,12 @@ def main() -> int:
 
     if "root" in a.probes:
         root(a.data, cfg, tr, te, mask, mm, pix, mocap, g, row, full)
+
+    if "mirror" in a.probes:
+        mirror(train, test, tr, mm, pix, predict, row, full)
+
+    if "velocity" in a.probes:
+        velocity(train, test, cfg, mask, mm, pix, predict, row, full)
 
     xtr = xte = None
     if a.extra_train and {"coverage", "extra"} & set(a.probes):
@@ -259,6 +284,108 @@ def coverage(data: str, garment: str, tr: dict, te: dict, mm: float, pix: torch.
             print(f"    {c.split('__')[-1]}{tag}: {float(best[sel].mean()):.1f} mm, "
                   f"{100 * n.max() / n.sum():.0f} % from {top}, neighbour's garment {float(err[sel].mean()):.1f} mm",
                   flush=True)
+
+
+def mirror_sources(valid: torch.Tensor) -> torch.Tensor:
+    """(V * H * W,) for a (V, H, W) cover: the flat index of each pixel's left-right mirror in its view, or of the
+    nearest pixel whose own mirror is covered where that one is not."""
+    from skinfree.model.linear_base import nearest_covered
+
+    v, h, w = valid.shape
+    near = nearest_covered(valid & valid.flip(-1)).reshape(-1)
+    k, r = near // (h * w), near % (h * w)
+    return k * h * w + (r // w) * w + (w - 1 - r % w)
+
+
+def mirror_images(img: torch.Tensor, src: torch.Tensor, valid: torch.Tensor, negate: bool = True) -> torch.Tensor:
+    """(..., V, 3, H, W) images (metres: decoded positions or displacements) mirrored: each pixel takes its
+    ``src`` pixel's value with x negated; zero outside ``valid`` (V, H, W)."""
+    v, h, w = valid.shape
+    flat = img.movedim(-3, -1).reshape(*img.shape[:-4], v * h * w, 3)[..., src, :].clone()
+    if negate:
+        flat[..., 0] = -flat[..., 0]
+    out = flat.reshape(*img.shape[:-4], v, h, w, 3).movedim(-1, -3)
+    return out * valid.view(v, 1, h, w).to(out.dtype)
+
+
+def mirror(train: dict, test: dict, tr: dict, mm: float, pix: torch.Tensor, predict, row, full: torch.Tensor) -> None:
+    """The mirror probe (see the module docstring)."""
+    enc = tr["encoding"]
+    lo = torch.tensor(enc.lo, dtype=torch.float64).view(3, 1, 1)
+    sc = torch.tensor(enc.scale, dtype=torch.float64).view(3, 1, 1)
+    cover = train["body_pos"].abs().amax((0, 2)) > 0
+    bsrc, gsrc = mirror_sources(cover), mirror_sources(pix)
+    tpl = tr["template_pos"][0] * sc + lo
+
+    def body(img: torch.Tensor) -> torch.Tensor:  # encoded body images, mirrored
+        return ((mirror_images(img.double() * sc + lo, bsrc, cover) - lo) / sc * cover[:, None]).float()
+
+    both = cover & cover.flip(-1)
+    b0 = train["body_pos"][0].double() * sc + lo
+    asym_b = (mirror_images(b0, bsrc, cover) - b0).norm(dim=1)[both] * 1000
+    gboth = pix & pix.flip(-1)
+    asym_t = (mirror_images(tpl, gsrc, pix) - tpl).norm(dim=1)[gboth] * 1000
+    print(f"\nmirror: the first training frame's body against its mirror {float(asym_b.mean()):.1f} mm (mean over "
+          f"{int(both.sum())} pixels whose mirror is covered), the template against its mirror "
+          f"{float(asym_t.mean()):.1f} mm (p95 {float(asym_t.quantile(0.95)):.1f})")
+    disp = train["target_pos"].double() * sc + lo - tpl
+    mirrored = {"body_pos": body(train["body_pos"]),
+                "target_pos": (((tpl + mirror_images(disp, gsrc, pix, True)) - lo) / sc * pix[:, None]).float()}
+    if "body_pos_history" in train:
+        mirrored["body_pos_history"] = body(train["body_pos_history"])
+    both_sets = {k: torch.cat([train[k], mirrored[k]]) for k in train}
+    e = (predict(both_sets, test) - test["target_pos"]).norm(dim=2)[:, pix].double().mean(1) * mm
+    print(f"  training frames alone: {row(full)}; with their mirrors too: {row(e)}", flush=True)
+
+
+def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: torch.Tensor, predict, row,
+             full: torch.Tensor) -> None:
+    """The velocity probe (see the module docstring)."""
+    import copy
+
+    from skinfree.model.linear_base import nearest_covered
+
+    if "body_pos_history" not in train:
+        print("\nvelocity: the base has no history lags; nothing to probe")
+        return
+    print("\nvelocity: the body's change since the lags, read linearly")
+    for w in (1.0, 3.0):
+        c = copy.deepcopy(cfg)
+        c.base_history_linear = w
+        e = (predict(train, test, c) - test["target_pos"]).norm(dim=2)[:, pix].double().mean(1) * mm
+        print(f"  in the linear part, weight {w:g}: {row(e)} (without: {row(full)})", flush=True)
+    v, _, h, w_ = mask.shape
+    src = nearest_covered(train["body_pos"].abs().amax((0, 2)) > 0).reshape(-1)
+    gp = torch.nonzero(pix.reshape(-1)).squeeze(1)
+
+    def channels(flat: torch.Tensor) -> torch.Tensor:  # (P,) into V*H*W -> (P, 3) into V*3*H*W
+        k, r = flat // (h * w_), flat % (h * w_)
+        return torch.stack([k * 3 * h * w_ + ch * h * w_ + r for ch in range(3)], 1)
+
+    si, gi = channels(src[gp]), channels(gp)
+
+    def change(d: dict) -> torch.Tensor:  # (F, P, 3 L) the anchor pixel's change since each lag
+        b = d["body_pos"].double().flatten(1)[:, si]
+        hist = d["body_pos_history"].double()
+        return torch.cat([b - hist[:, j].flatten(1)[:, si] for j in range(hist.shape[1])], 2)
+
+    def term(d: dict, coef: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+        out = torch.zeros(len(d["body_pos"]), v * 3 * h * w_, dtype=torch.float64)
+        out[:, gi.reshape(-1)] = torch.einsum("fpi,pic->fpc", change(d) - mean, coef).flatten(1)
+        return out.view(-1, v, 3, h, w_)
+
+    x = change(train)
+    y = train["target_pos"].double().flatten(1)[:, gi] - train["body_pos"].double().flatten(1)[:, si]
+    xc, yc = x - x.mean(0), y - y.mean(0)
+    gram = torch.einsum("fpi,fpj->pij", xc, xc)
+    for damp in (0.1, 1.0):
+        reg = damp * gram.diagonal(dim1=1, dim2=2).mean(1).clamp(min=1e-12)
+        coef = torch.linalg.solve(gram + reg[:, None, None] * torch.eye(x.shape[2], dtype=x.dtype),
+                                  torch.einsum("fpi,fpc->pic", xc, yc))
+        rest = dict(train, target_pos=(train["target_pos"] - term(train, coef, x.mean(0))).float())
+        pred = predict(rest, test).double() + term(test, coef, x.mean(0)) * mask
+        e = (pred - test["target_pos"].double()).norm(dim=2)[:, pix].mean(1) * mm
+        print(f"  per pixel at the anchor, damping {damp:g}: {row(e)}", flush=True)
 
 
 def root_motion(data: str, clips, lags: tuple[int, ...]) -> dict:

@@ -508,6 +508,48 @@ def test_kernel_base_with_history_tells_a_swing_from_a_pose():
             tiny("model.base=ridge", *bad)
 
 
+def test_linear_history_extrapolates_a_swing_faster_than_any_in_training():
+    # the garment's offset is linear in the body's speed; the test motion is twice as fast as training, where the
+    # Gaussian part has faded and only a linear part that reads the change since the lag can follow it
+    from skinfree.model.linear_base import RidgeBase
+
+    g = torch.Generator().manual_seed(1)
+    t, shape = 240, (2, 3, 8, 8)
+    speed = torch.cat([torch.full((180,), 0.08), torch.full((60,), 0.16)])
+    pose = torch.sin(torch.cumsum(speed, 0))
+    lift = torch.randn(1, 96, generator=g)
+    body = torch.zeros(t, *shape)
+    body[..., 2:6, 2:6] = (0.5 + 0.1 * pose[:, None] @ lift).view(t, 2, 3, 4, 4)
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    swing = torch.randn(1, *shape, generator=g) * 0.3
+    vel = pose - pose[(torch.arange(t) - 2).clamp(min=0)]
+    target = (0.4 + 0.1 * pose.view(t, 1, 1, 1, 1) + swing * vel.view(t, 1, 1, 1, 1)) * mask
+    history = body[(torch.arange(t) - 2).clamp(min=0)][:, None]
+    on = mask.expand_as(body[0]) > 0
+
+    def test_error(base):
+        base.fit("skirt", body[:180], target[:180], mask, history=history[:180])
+        return float((base(["skirt"] * 60, body[180:], history[180:]) - target[180:]).abs()[:, on].mean())
+
+    gauss_only = test_error(RidgeBase(3, 1e-3, kernel=0.3, history=(2,)))
+    linear = RidgeBase(3, 1e-3, kernel=0.3, history=(2,), linear_history=3.0)
+    assert test_error(linear) < 0.2 * gauss_only
+    assert linear.skirt__weight.shape[0] == 6  # current components and their change since 2 frames before
+    state = linear.state_dict()
+    again = RidgeBase(3, 1e-3, kernel=0.3)  # the weight comes with the fitted buffers
+    again.prepare(state, "")
+    again.load_state_dict(state)
+    torch.testing.assert_close(again(["skirt"] * 60, body[180:], history[180:]),
+                               linear(["skirt"] * 60, body[180:], history[180:]))
+    zero = RidgeBase(3, 1e-3, kernel=0.3, history=(2,), linear_history=0.0)
+    assert abs(test_error(zero) - gauss_only) < 1e-6 and "skirt__linear_lag_weight" not in zero.state_dict()
+    with pytest.raises(SkinfreeError, match=">= 0"):
+        RidgeBase(3, 1e-3, linear_history=-1.0)
+    with pytest.raises(SkinfreeError, match="base_history_linear must be >= 0"):
+        tiny("model.base=ridge", "model.base_kernel=1", "model.base_history=[3]", "model.base_history_linear=-1")
+
+
 def test_a_run_with_history_predicts_clips_the_same_in_any_batch_size(tiny_dataset_dir, tmp_path):
     from skinfree.data.dataset import GarmentDataset
     from skinfree.fusion.predict import GarmentPredictor

@@ -112,6 +112,10 @@ class ModelConfig:
             image's components changed since that many frames before (the clip's first frame where there are
             fewer), so it can tell a swing from a pose (beyond the paper; empty: the current frame only). The
             linear part keeps to the current frame; without ``base_kernel`` it has no effect.
+        base_history_linear: the linear part also reads the changes since the ``base_history`` lags, scaled by
+            this weight against the current components (beyond the paper; 0: the current frame only). Unlike the
+            Gaussian part it extrapolates; on the benchmark's skirt that makes the motion capture worse
+            (README, session 18), so it is off.
         base_garment_bones: the ridge base's components weigh each body pixel by the share of its skinning on
             the bones that carry the garment (nearest-body-vertex skinning), so body parts the garment does not
             follow (a dress's forearms and hands) do not steer it (beyond the paper; needs ``base: ridge``).
@@ -132,6 +136,7 @@ class ModelConfig:
     base_kernel_width: float = 0.5
     base_kernel_rank: int = 0
     base_history: list[int] = field(default_factory=list)
+    base_history_linear: float = 0.0
     base_garment_bones: bool = False
 
     def history_lags(self) -> list[int]:
@@ -170,6 +175,8 @@ class ModelConfig:
             raise SkinfreeError("model.base_kernel and base_kernel_rank must be >= 0 and model.base_kernel_width > 0")
         if any(lag < 1 for lag in self.base_history) or len(set(self.base_history)) != len(self.base_history):
             raise SkinfreeError(f"model.base_history must list distinct lags >= 1 frame, got {self.base_history}")
+        if not self.base_history_linear >= 0:
+            raise SkinfreeError(f"model.base_history_linear must be >= 0, got {self.base_history_linear}")
         if self.base_garment_bones and self.base != "ridge":
             raise SkinfreeError("model.base_garment_bones needs model.base=ridge")
         if self.base_kernel > 0 and self.base != "ridge":

@@ -50,6 +50,11 @@ garments (a skirt lags behind the legs). The linear part keeps to the current fr
 (``benchmarks/bench_kernel_cv.py --history 3 9``), mean image error in mm, all test clips, without -> with:
 dress 38.2 -> 37.4, skirt 27.9 -> 27.2, pants 31.5 -> 30.6, t-shirt 16.9 -> 16.7.
 
+With ``linear_history`` w (``model.base_history_linear``) the linear part also reads those changes, times w,
+beside the current components, so it extrapolates a swing where the Gaussian part has faded. On the benchmark's
+skirt (128 components) it makes the validation group most like the test's motion capture worse, the CMU windows
+held out: 34.78 mm without, 34.98 at w = 1, 35.91 at w = 3 (README, session 18). So it is off.
+
 With ``garment_bones`` (``model.base_garment_bones``) each body pixel counts in the components by the share of
 its skinning on the bones that carry the garment (its nearest-body-vertex skinning), so the forearms and hands
 beside a dress no longer steer it. They are a fifth of the dress's body pixels and the larger part of their
@@ -73,7 +78,8 @@ if TYPE_CHECKING:
     from skinfree.model.config import ModelConfig
 
 _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
-           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out", "kernel_lags")
+           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out", "kernel_lags",
+           "linear_lag_weight")
 # the dual solve is (T x T): past this many training frames an even subset of them is used
 KERNEL_MAX_FRAMES = 4096
 
@@ -87,6 +93,12 @@ def kernel_features(z: torch.Tensor, lagged: list[torch.Tensor]) -> torch.Tensor
     """(B, k (1 + L)) what the Gaussian part compares: components ``z`` (B, k) and their changes since each
     of L earlier frames, ``z - z_lag`` for ``lagged`` (L of (B, k))."""
     return torch.cat([z, *(z - zl for zl in lagged)], 1) if lagged else z
+
+
+def linear_features(z: torch.Tensor, lagged: list[torch.Tensor], weight: float) -> torch.Tensor:
+    """(B, k (1 + L)) what the linear part reads with ``linear_history`` ``weight`` > 0: components ``z`` (B, k)
+    and ``weight`` times their changes since each of L earlier frames; just ``z`` (B, k) without."""
+    return torch.cat([z, *(weight * (z - zl) for zl in lagged)], 1) if lagged and weight > 0 else z
 
 
 def earlier_frames(images: torch.Tensor, frames: torch.Tensor, lags: Iterable[int]) -> torch.Tensor:
@@ -140,8 +152,11 @@ class RidgeBase(nn.Module):
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
                  kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0,
                  history: Iterable[int] = (), anchor_gain: float = 0.0, gain_loose_only: bool = False,
-                 garment_bones: bool = False) -> None:
+                 garment_bones: bool = False, linear_history: float = 0.0) -> None:
         super().__init__()
+        if not linear_history >= 0:
+            raise SkinfreeError(f"the linear part's history weight must be >= 0, got {linear_history}")
+        self.linear_history = float(linear_history)
         self.garment_bones = bool(garment_bones)
         if not 0.0 <= anchor_gain <= 1.0:
             raise SkinfreeError(f"the anchor gain blend must be in [0, 1], got {anchor_gain}")
@@ -161,7 +176,7 @@ class RidgeBase(nn.Module):
         """An unfitted base with the ``model.base_*`` settings of ``cfg``."""
         return cls(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill, cfg.base_kernel,
                    cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history, cfg.base_anchor_gain,
-                   cfg.base_anchor_gain_loose_only, cfg.base_garment_bones)
+                   cfg.base_anchor_gain_loose_only, cfg.base_garment_bones, cfg.base_history_linear)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -277,17 +292,18 @@ class RidgeBase(nn.Module):
         reg = self.lam * float((z * z).sum(0).mean()) + 1e-12
         values = {"x_index": xi, "y_index": yi, "mean_x": mx.float(), "basis": basis.float(), "mean_y": my.float()}
         if self.kernel > 0:
-            lin = z @ z.T
             lagged = [] if history is None else [
                 (history[:, j].reshape(t, -1)[:, xi].double() - mx) @ basis for j in range(history.shape[1])]
+            zl = linear_features(z, lagged, self.linear_history)
+            lin = zl @ zl.T
             zk = kernel_features(z, lagged)
             d2 = torch.cdist(zk, zk).square()
             med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
             scale = torch.tensor(1.0 / (self.kernel_width * med), dtype=z.dtype)
-            c = self.kernel * float(lin.diagonal().mean())
+            c = self.kernel * float((z * z).sum(1).mean())  # relative to the current frame's linear kernel
             rbf = _rbf(zk, zk, scale)
             alpha = torch.linalg.solve(lin + c * rbf + reg * torch.eye(t, dtype=z.dtype), y - my)
-            w = z.T @ alpha  # the linear part in the primal
+            w = zl.T @ alpha  # the linear part in the primal
             gauss = c * alpha
             if 0 < self.kernel_rank < min(gauss.shape):
                 # keep the Gaussian part's outputs in the span of its main directions on the training frames
@@ -295,12 +311,14 @@ class RidgeBase(nn.Module):
                 out = vt[: self.kernel_rank]
                 gauss = gauss @ out.T
                 values["kernel_out"] = out.float()
-                fitted = z @ w + rbf @ gauss @ out
+                fitted = zl @ w + rbf @ gauss @ out
             else:
-                fitted = z @ w + rbf @ gauss
+                fitted = zl @ w + rbf @ gauss
             values.update(kernel_points=zk.float(), kernel_alpha=gauss.float(), kernel_scale=scale.float())
             if lagged:
                 values["kernel_lags"] = torch.tensor(self.history, dtype=torch.long)
+                if self.linear_history > 0:
+                    values["linear_lag_weight"] = torch.tensor(self.linear_history)
         else:
             w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
             fitted = z @ w
@@ -359,14 +377,15 @@ class RidgeBase(nn.Module):
             rows_in = flat_in[idx]
             x = rows_in[:, p["x_index"]].to(p["basis"].dtype)
             z = (x - p["mean_x"]) @ p["basis"]
-            y = z @ p["weight"] + p["mean_y"]
-            if "kernel_alpha" in p:
+            lagged = []
+            if "kernel_alpha" in p and self.lags(g):
                 lags = self.lags(g)
-                lagged = []
-                if lags:
-                    h = self._check_history(g, history, body, lags)[idx]
-                    lagged = [(h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]) @ p["basis"]
-                              for j in range(len(lags))]
+                h = self._check_history(g, history, body, lags)[idx]
+                lagged = [(h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]) @ p["basis"]
+                          for j in range(len(lags))]
+            lw = float(p["linear_lag_weight"]) if "linear_lag_weight" in p else 0.0
+            y = linear_features(z, lagged, lw) @ p["weight"] + p["mean_y"]
+            if "kernel_alpha" in p:
                 g_out = _rbf(kernel_features(z, lagged), p["kernel_points"], p["kernel_scale"]) @ p["kernel_alpha"]
                 y = y + (g_out @ p["kernel_out"] if "kernel_out" in p else g_out)
             if "anchor_mask" in p:

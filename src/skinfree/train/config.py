@@ -152,7 +152,7 @@ ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_an
                                  "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0,
                                  "render.fov_deg": FOV_DEG, "render.margin": MARGIN, "model.base_history": [],
                                  "model.base_anchor_gain": 0.0, "model.base_anchor_gain_loose_only": False,
-                                 "model.base_garment_bones": False}
+                                 "model.base_garment_bones": False, "model.base_history_linear": 0.0}
 # Added keys that change nothing while another setting is off: left out of identities then, whatever their value
 # (a linear ridge is the same model whichever kernel rank the config carries).
 INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),
@@ -161,7 +161,8 @@ INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model
                                                "model.base_kernel_width": ("model.base_kernel", 0.0),
                                                "model.base_kernel_rank": ("model.base_kernel", 0.0),
                                                "model.base_history": ("model.base_kernel", 0.0),
-                                               "model.base_garment_bones": ("model.base", "template")}
+                                               "model.base_garment_bones": ("model.base", "template"),
+                                               "model.base_history_linear": ("model.base_history", [])}
 # (base_history also does nothing under base: template, which refuses a kernel anyway)
 
 

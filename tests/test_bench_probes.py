@@ -1,0 +1,45 @@
+"""The closed-form probes of benchmarks/bench_generalisation.py: the mirror's pixel maps, and a run on tiny data."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from bench_generalisation import mirror_images, mirror_sources  # noqa: E402
+
+
+def test_mirror_flips_each_view_negates_x_and_is_its_own_inverse():
+    g = torch.Generator().manual_seed(0)
+    valid = torch.zeros(2, 6, 8, dtype=torch.bool)
+    valid[:, 1:5, 1:7] = True
+    valid[0, 2, 7] = True  # its mirror (column 0) is not covered: it takes the nearest pixel whose mirror is
+    img = torch.randn(3, 2, 3, 6, 8, generator=g, dtype=torch.float64)
+    src = mirror_sources(valid)
+    out = mirror_images(img, src, valid)
+    assert torch.equal(out[:, 1, 0, 2, 1], -img[:, 1, 0, 2, 6]) and torch.equal(out[:, 1, 1:, 2, 1], img[:, 1, 1:, 2, 6])
+    assert torch.equal(out[:, 0, 1:, 2, 7], img[:, 0, 1:, 2, 1])  # (2, 7) is nearest to (2, 6), whose mirror is (2, 1)
+    assert float((out * ~valid[:, None]).abs().sum()) == 0  # nothing outside the cover
+    both = (valid & valid.flip(-1))[:, None].expand(-1, 3, -1, -1)
+    twice = mirror_images(out, src, valid)
+    assert torch.equal(twice[:, both], img[:, both])
+    sym = torch.zeros(2, 3, 6, 8, dtype=torch.float64)
+    sym[:, 0] = torch.linspace(-1, 1, 8)  # x grows to the right, symmetric about the middle
+    sym[:, 1:] = torch.rand(2, 2, 6, 1, generator=g, dtype=torch.float64)  # the same along each row
+    sym = sym * valid[:, None]
+    torch.testing.assert_close(mirror_images(sym, src, valid)[both], sym[both])
+
+
+def test_generalisation_mirror_and_velocity_probes_run_on_tiny_data(tiny_dataset_dir):
+    p = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data",
+                        str(tiny_dataset_dir), "--garment", "tshirt", "--probes", "mirror", "velocity", "--threads", "1"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = p.stdout
+    assert "with their mirrors too" in out and "in the linear part, weight 3" in out and "damping 1:" in out
+    figures = [float(v) for v in re.findall(r"all (\d+\.\d+)\)", out)]
+    assert len(figures) >= 6 and all(0 < v < 1000 for v in figures)
