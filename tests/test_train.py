@@ -461,23 +461,29 @@ def test_ridge_base_network_starts_at_the_ridge_trains_saves_and_loads(tmp_path,
         tiny("model.base=pca")
 
 
+def _swinging_body(pose: torch.Tensor, g: torch.Generator):
+    """Body images (T, 2, 3, 8, 8) of a 1-D pose (T,), the garment mask, the pose's change over 2 frames (T,)
+    and the body images 2 frames before (T, 1, 2, 3, 8, 8)."""
+    t = len(pose)
+    lift = torch.randn(1, 96, generator=g)
+    body = torch.zeros(t, 2, 3, 8, 8)
+    body[..., 2:6, 2:6] = (0.5 + 0.1 * pose[:, None] @ lift).view(t, 2, 3, 4, 4)
+    mask = torch.zeros(2, 1, 8, 8)
+    mask[..., 1:7, 1:7] = 1
+    before = (torch.arange(t) - 2).clamp(min=0)
+    return body, mask, pose - pose[before], body[before][:, None]
+
+
 def test_kernel_base_with_history_tells_a_swing_from_a_pose():
     # the garment lags behind the body: at one pose it hangs differently while the body moves up or down
     from skinfree.model.linear_base import RidgeBase
 
     g = torch.Generator().manual_seed(0)
-    t, shape = 200, (2, 3, 8, 8)
-    phase = torch.cumsum(0.05 + 0.1 * torch.rand(t, generator=g), 0)
-    pose = torch.sin(phase)
-    lift = torch.randn(1, 96, generator=g)
-    body = torch.zeros(t, *shape)
-    body[..., 2:6, 2:6] = (0.5 + 0.1 * pose[:, None] @ lift).view(t, 2, 3, 4, 4)
-    mask = torch.zeros(2, 1, 8, 8)
-    mask[..., 1:7, 1:7] = 1
-    swing = torch.randn(1, *shape, generator=g) * 0.05
-    vel = pose - pose[(torch.arange(t) - 2).clamp(min=0)]
+    t = 200
+    pose = torch.sin(torch.cumsum(0.05 + 0.1 * torch.rand(t, generator=g), 0))
+    body, mask, vel, history = _swinging_body(pose, g)
+    swing = torch.randn(1, *body.shape[1:], generator=g) * 0.05
     target = (0.4 + 0.1 * pose.view(t, 1, 1, 1, 1) + swing * torch.tanh(10 * vel).view(t, 1, 1, 1, 1)) * mask
-    history = body[(torch.arange(t) - 2).clamp(min=0)][:, None]  # (T, 1, V, 3, H, W): 2 frames before
     now, hist = RidgeBase(3, 1e-3, kernel=3.0), RidgeBase(3, 1e-3, kernel=3.0, history=(2,))
     now.fit("shirt", body[:150], target[:150], mask)
     hist.fit("shirt", body[:150], target[:150], mask, history=history[:150])
@@ -514,18 +520,11 @@ def test_linear_history_extrapolates_a_swing_faster_than_any_in_training():
     from skinfree.model.linear_base import RidgeBase
 
     g = torch.Generator().manual_seed(1)
-    t, shape = 240, (2, 3, 8, 8)
-    speed = torch.cat([torch.full((180,), 0.08), torch.full((60,), 0.16)])
-    pose = torch.sin(torch.cumsum(speed, 0))
-    lift = torch.randn(1, 96, generator=g)
-    body = torch.zeros(t, *shape)
-    body[..., 2:6, 2:6] = (0.5 + 0.1 * pose[:, None] @ lift).view(t, 2, 3, 4, 4)
-    mask = torch.zeros(2, 1, 8, 8)
-    mask[..., 1:7, 1:7] = 1
-    swing = torch.randn(1, *shape, generator=g) * 0.3
-    vel = pose - pose[(torch.arange(t) - 2).clamp(min=0)]
+    t = 240
+    pose = torch.sin(torch.cumsum(torch.cat([torch.full((180,), 0.08), torch.full((60,), 0.16)]), 0))
+    body, mask, vel, history = _swinging_body(pose, g)
+    swing = torch.randn(1, *body.shape[1:], generator=g) * 0.3
     target = (0.4 + 0.1 * pose.view(t, 1, 1, 1, 1) + swing * vel.view(t, 1, 1, 1, 1)) * mask
-    history = body[(torch.arange(t) - 2).clamp(min=0)][:, None]
     on = mask.expand_as(body[0]) > 0
 
     def test_error(base):
