@@ -21,7 +21,8 @@ def test_mirror_flips_each_view_negates_x_and_is_its_own_inverse():
     img = torch.randn(3, 2, 3, 6, 8, generator=g, dtype=torch.float64)
     src = mirror_sources(valid)
     out = mirror_images(img, src, valid)
-    assert torch.equal(out[:, 1, 0, 2, 1], -img[:, 1, 0, 2, 6]) and torch.equal(out[:, 1, 1:, 2, 1], img[:, 1, 1:, 2, 6])
+    assert torch.equal(out[:, 1, 0, 2, 1], -img[:, 1, 0, 2, 6])  # x negated
+    assert torch.equal(out[:, 1, 1:, 2, 1], img[:, 1, 1:, 2, 6])
     assert torch.equal(out[:, 0, 1:, 2, 7], img[:, 0, 1:, 2, 1])  # (2, 7) is nearest to (2, 6), whose mirror is (2, 1)
     assert float((out * ~valid[:, None]).abs().sum()) == 0  # nothing outside the cover
     both = (valid & valid.flip(-1))[:, None].expand(-1, 3, -1, -1)
@@ -35,9 +36,9 @@ def test_mirror_flips_each_view_negates_x_and_is_its_own_inverse():
 
 
 def test_generalisation_mirror_and_velocity_probes_run_on_tiny_data(tiny_dataset_dir):
-    p = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data",
-                        str(tiny_dataset_dir), "--garment", "tshirt", "--probes", "mirror", "velocity", "--threads", "1"],
-                       capture_output=True, text=True, timeout=600)
+    cmd = [sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data", str(tiny_dataset_dir),
+           "--garment", "tshirt", "--probes", "mirror", "velocity", "--threads", "1"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     out = p.stdout
     assert "with their mirrors too" in out and "in the linear part, weight 3" in out and "damping 1:" in out
