@@ -27,7 +27,8 @@ in the clip name) / all.
 - ``mirror``: the training frames also enter mirrored left to right (x = 0 is the body's plane of symmetry:
   each view's images flipped, x negated; the garment's *displacement* from its template is mirrored, since a
   draped template is not symmetric); a pixel whose mirror falls outside the body's or the garment's cover takes
-  the nearest one inside. Printed first: how far the rest body and the template are from their own mirrors.
+  the nearest one inside. Printed first: how far the first training frame's body and the template are from their
+  own mirrors.
 - ``velocity``: the body's change since the history lags read linearly, where the Gaussian part fades: in the
   base's linear part (``model.base_history_linear`` 1 and 3), and as a per-pixel term (each garment pixel moves
   with its anchor body pixel's change by a per-pixel ridge, damping 0.1 and 1 times the mean feature variance;
@@ -78,8 +79,8 @@ def main() -> int:
     from skinfree.threads import set_threads
 
     set_threads(a.threads)
-    if a.draws < 1:
-        print("--draws must be at least 1", file=sys.stderr)
+    if a.draws < 1 or (a.components is not None and a.components < 1):
+        print("--draws and --components must be at least 1", file=sys.stderr)
         return 2
     cfg = cpu_model_config()
     if a.components:
