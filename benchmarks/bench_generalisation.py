@@ -119,7 +119,7 @@ def main() -> int:
 
     def pixel_error(fit: dict, held: dict) -> torch.Tensor:
         """(F, P) error mm at the garment pixels of the held frames under the base fitted on the fit frames."""
-        return (predict(fit, held) - held["target_pos"]).norm(dim=2)[:, pix].double() * mm
+        return (predict(fit, held) - held["target_pos"]).norm(dim=2)[:, pix].double() * mm  # per pixel
 
     def error(fit: dict, held: dict) -> torch.Tensor:
         """(F,) image error mm of the held frames."""
@@ -298,13 +298,17 @@ def mirror_sources(valid: torch.Tensor) -> torch.Tensor:
     return k * h * w + (r // w) * w + (w - 1 - r % w)
 
 
-def mirror_images(img: torch.Tensor, src: torch.Tensor, valid: torch.Tensor, negate: bool = True) -> torch.Tensor:
+def image_error(pred: torch.Tensor, target: torch.Tensor, pix: torch.Tensor, mm: float) -> torch.Tensor:
+    """(F,) mean 3D error mm over the garment pixels ``pix`` of predicted images against target ones (F, V, 3, H, W)."""
+    return (pred.double() - target.double()).norm(dim=2)[:, pix].mean(1) * mm
+
+
+def mirror_images(img: torch.Tensor, src: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """(..., V, 3, H, W) images (metres: decoded positions or displacements) mirrored: each pixel takes its
     ``src`` pixel's value with x negated; zero outside ``valid`` (V, H, W)."""
     v, h, w = valid.shape
     flat = img.movedim(-3, -1).reshape(*img.shape[:-4], v * h * w, 3)[..., src, :].clone()
-    if negate:
-        flat[..., 0] = -flat[..., 0]
+    flat[..., 0] = -flat[..., 0]
     out = flat.reshape(*img.shape[:-4], v, h, w, 3).movedim(-1, -3)
     return out * valid.view(v, 1, h, w).to(out.dtype)
 
@@ -331,11 +335,11 @@ def mirror(train: dict, test: dict, tr: dict, mm: float, pix: torch.Tensor, pred
           f"{float(asym_t.mean()):.1f} mm (p95 {float(asym_t.quantile(0.95)):.1f})")
     disp = train["target_pos"].double() * sc + lo - tpl
     mirrored = {"body_pos": body(train["body_pos"]),
-                "target_pos": (((tpl + mirror_images(disp, gsrc, pix, True)) - lo) / sc * pix[:, None]).float()}
+                "target_pos": (((tpl + mirror_images(disp, gsrc, pix)) - lo) / sc * pix[:, None]).float()}
     if "body_pos_history" in train:
         mirrored["body_pos_history"] = body(train["body_pos_history"])
     both_sets = {k: torch.cat([train[k], mirrored[k]]) for k in train}
-    e = (predict(both_sets, test) - test["target_pos"]).norm(dim=2)[:, pix].double().mean(1) * mm
+    e = image_error(predict(both_sets, test), test["target_pos"], pix, mm)
     print(f"  training frames alone: {row(full)}; with their mirrors too: {row(e)}", flush=True)
 
 
@@ -353,7 +357,7 @@ def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: t
     for w in (1.0, 3.0):
         c = copy.deepcopy(cfg)
         c.base_history_linear = w
-        e = (predict(train, test, c) - test["target_pos"]).norm(dim=2)[:, pix].double().mean(1) * mm
+        e = image_error(predict(train, test, c), test["target_pos"], pix, mm)
         print(f"  in the linear part, weight {w:g}: {row(e)} (without: {row(full)})", flush=True)
     v, _, h, w_ = mask.shape
     src = nearest_covered(train["body_pos"].abs().amax((0, 2)) > 0).reshape(-1)
@@ -370,12 +374,13 @@ def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: t
         hist = d["body_pos_history"].double()
         return torch.cat([b - hist[:, j].flatten(1)[:, si] for j in range(hist.shape[1])], 2)
 
-    def term(d: dict, coef: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
-        out = torch.zeros(len(d["body_pos"]), v * 3 * h * w_, dtype=torch.float64)
-        out[:, gi.reshape(-1)] = torch.einsum("fpi,pic->fpc", change(d) - mean, coef).flatten(1)
+    def term(x: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:  # (F, V, 3, H, W) of centred changes x
+        out = torch.zeros(len(x), v * 3 * h * w_, dtype=torch.float64)
+        out[:, gi.reshape(-1)] = torch.einsum("fpi,pic->fpc", x, coef).flatten(1)
         return out.view(-1, v, 3, h, w_)
 
     x = change(train)
+    xt = change(test) - x.mean(0)
     y = train["target_pos"].double().flatten(1)[:, gi] - train["body_pos"].double().flatten(1)[:, si]
     xc, yc = x - x.mean(0), y - y.mean(0)
     gram = torch.einsum("fpi,fpj->pij", xc, xc)
@@ -383,9 +388,8 @@ def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: t
         reg = damp * gram.diagonal(dim1=1, dim2=2).mean(1).clamp(min=1e-12)
         coef = torch.linalg.solve(gram + reg[:, None, None] * torch.eye(x.shape[2], dtype=x.dtype),
                                   torch.einsum("fpi,fpc->pic", xc, yc))
-        rest = dict(train, target_pos=(train["target_pos"] - term(train, coef, x.mean(0))).float())
-        pred = predict(rest, test).double() + term(test, coef, x.mean(0)) * mask
-        e = (pred - test["target_pos"].double()).norm(dim=2)[:, pix].mean(1) * mm
+        rest = dict(train, target_pos=(train["target_pos"] - term(xc, coef)).float())
+        e = image_error(predict(rest, test).double() + term(xt, coef) * mask, test["target_pos"], pix, mm)
         print(f"  per pixel at the anchor, damping {damp:g}: {row(e)}", flush=True)
 
 
