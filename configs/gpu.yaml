@@ -29,7 +29,7 @@ model:
     groups: 8
   separate_body_encoder: false
   base: ridge
-  base_components: 32
+  base_components: 128        # the ridge base reads 128 components of the body image (32 before)
   base_lambda: 1.0
   base_anchor: true           # beyond the paper: the position ridge fits the residual over the posed-body pixel
   base_kernel: 10.0           # beyond the paper: a Gaussian kernel beside the linear one (kernel ridge base)
@@ -38,7 +38,7 @@ model:
   base_history: [3, 9]        # beyond the paper: the kernel also sees the recent motion
   base_anchor_gain: 0.5        # beyond the paper: a loose garment's pixel follows its body pixel by a fitted factor
   base_anchor_gain_loose_only: true
-  base_garment_bones: false     # beyond the paper: the ridge base weighs body pixels by the garment's bones
+  base_garment_bones: true      # beyond the paper: the ridge base weighs body pixels by the garment's bones
 data:
   val_split: test
   val_max_frames: 64

@@ -158,7 +158,7 @@ def test_network_ablation_configs_build():
 
     assert set(NETWORK_ABLATIONS) == {"no_body_attn", "resnet_encoder", "template_base", "no_kernel",
                                       "no_anchor", "no_history", "no_anchor_gain",
-                                      "anchor_gain_all", "garment_bones"}
+                                      "anchor_gain_all", "no_garment_bones", "components_32"}
     with pytest.raises(SkinfreeError, match="unknown network ablation"):
         ablation_overrides("nope")
     cfgs = {n: make_train_config(None, ablation_overrides(n)) for n in NETWORK_ABLATIONS}
@@ -173,7 +173,8 @@ def test_network_ablation_configs_build():
     assert cfgs["no_anchor_gain"].model.base_anchor_gain == 0 and cfgs["no_body_attn"].model.base_anchor_gain == 0.5
     assert not cfgs["anchor_gain_all"].model.base_anchor_gain_loose_only
     assert cfgs["no_body_attn"].model.base_anchor_gain_loose_only
-    assert cfgs["garment_bones"].model.base_garment_bones and not cfgs["no_body_attn"].model.base_garment_bones
+    assert not cfgs["no_garment_bones"].model.base_garment_bones and cfgs["no_body_attn"].model.base_garment_bones
+    assert cfgs["components_32"].model.base_components == 32 < cfgs["no_body_attn"].model.base_components
     for cfg in cfgs.values():
         torch.manual_seed(0)
         net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False).eval()

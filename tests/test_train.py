@@ -21,7 +21,8 @@ torch.set_num_threads(1)
 TINY = ["render.image_size=16", "model.encoder.patch_size=4", "model.encoder.depth=2", "model.encoder.embed_dim=32",
         "model.encoder.num_heads=2", "model.refine.num_blocks=1", "model.refine.num_heads=2",
         "model.decoder.channels=16", "model.decoder.min_channels=8", "model.decoder.groups=4",
-        "model.decoder.res_blocks=1", "batch_size=4", "optim.warmup_steps=2", "log_every=2"]
+        "model.decoder.res_blocks=1", "batch_size=4", "optim.warmup_steps=2", "log_every=2",
+        "model.base_garment_bones=false"]  # SyntheticFrames has no body skinning to weigh by
 
 
 def tiny(*extra: str):
@@ -625,8 +626,9 @@ def test_garment_bone_weight_keeps_the_base_off_body_pixels_the_garment_does_not
         RidgeBase(components=6, lam=1e-3, garment_bones=True).fit("shirt", body[:30], target[:30], mask)
     with pytest.raises(SkinfreeError, match="body pixel weight"):
         RidgeBase(components=6, lam=1e-3).fit("shirt", body[:30], target[:30], mask, body_weight=weight[:1])
-    with pytest.raises(SkinfreeError, match="needs model.base=ridge"):
-        tiny("model.base=template", "model.base_anchor=false", "model.base_kernel=0", "model.base_garment_bones=true")
+    # the template base has no components to weigh: the switch is inert there, not an error
+    assert tiny("model.base=template", "model.base_anchor=false", "model.base_kernel=0",
+                "model.base_garment_bones=true").model.base_garment_bones
     rb = RidgeBase.from_config(tiny("model.base=ridge", "model.base_garment_bones=true").model)
     assert rb.garment_bones and not rb.for_modality("nrm").garment_bones  # positions only
 

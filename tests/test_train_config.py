@@ -107,8 +107,9 @@ def _flat(d: dict, prefix: str = ""):
 def test_a_new_setting_at_its_old_value_keeps_run_identities():
     from skinfree.train.config import identity_dict, make_train_config
 
-    # the CPU config anchors and adds the kernel since; the runs of then did neither
-    old_defaults = ["model.base_anchor=false", "model.base_kernel=0", "model.base_kernel_rank=0"]
+    # the CPU config anchors, adds the kernel and weighs by the garment's bones since; the runs of then did none
+    old_defaults = ["model.base_anchor=false", "model.base_kernel=0", "model.base_kernel_rank=0",
+                    "model.base_garment_bones=false"]
     new = set(_flat(identity_dict(make_train_config("cpu", old_defaults)))) - _RECORDED_KEYS
     assert not new, f"settings {sorted(new)} are new: add them to ADDED_KEYS with the value earlier runs had"
     assert identity_dict(make_train_config("cpu"))["model"]["base_anchor"] is True  # another value counts

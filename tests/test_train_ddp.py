@@ -31,7 +31,8 @@ OVERRIDES = ["render.image_size=16", "model.encoder.patch_size=4", "model.encode
              "model.encoder.embed_dim=32", "model.encoder.num_heads=2", "model.refine.num_blocks=1",
              "model.refine.num_heads=2", "model.decoder.channels=16", "model.decoder.min_channels=8",
              "model.decoder.groups=4", "model.decoder.res_blocks=1", "batch_size=4", "iterations=6",
-             "val_every=3", "ckpt_every=3", "optim.warmup_steps=0", "optim.lr=1e-3", "device=cpu"]
+             "val_every=3", "ckpt_every=3", "optim.warmup_steps=0", "optim.lr=1e-3", "device=cpu",
+             "model.base_garment_bones=false"]  # SyntheticFrames has no body skinning to weigh by
 
 
 def test_torchrun_two_processes_match_one(tmp_path):

@@ -23,8 +23,11 @@ so the ablated model trains and is evaluated exactly like ours:
   the least-squares factor (``model.base_anchor_gain``); on tight garments it equals ours.
 - ``anchor_gain_all`` (anchor gain on every garment): the gain applies to tight garments too
   (``model.base_anchor_gain_loose_only=false``); on loose garments it equals ours.
-- ``garment_bones`` (ridge base on the garment's bones; beyond ours): the ridge base's components weigh each
-  body pixel by the share of its skinning on the bones that carry the garment (``model.base_garment_bones``).
+- ``no_garment_bones`` (ridge base on every body pixel): the ridge base's components weigh every body pixel
+  alike instead of by the share of its skinning on the bones that carry the garment
+  (``model.base_garment_bones``); on a garment every bone carries (the skirt) it equals ours.
+- ``components_32`` (ridge base on 32 components): the ridge base reads 32 principal components of the body
+  image instead of 128 (``model.base_components``), the CPU default until session 19.
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_history": ["model.base_history=[]"],
     "no_anchor_gain": ["model.base_anchor_gain=0"],
     "anchor_gain_all": ["model.base_anchor_gain_loose_only=false"],
-    "garment_bones": ["model.base_garment_bones=true"],
+    "no_garment_bones": ["model.base_garment_bones=false"],
+    "components_32": ["model.base_components=32"],
 }
 
 

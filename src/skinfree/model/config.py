@@ -118,7 +118,8 @@ class ModelConfig:
             (README, session 18), so it is off.
         base_garment_bones: the ridge base's components weigh each body pixel by the share of its skinning on
             the bones that carry the garment (nearest-body-vertex skinning), so body parts the garment does not
-            follow (a dress's forearms and hands) do not steer it (beyond the paper; needs ``base: ridge``).
+            follow (a dress's forearms and hands) do not steer it (beyond the paper; with ``base: template``,
+            which has no components, it does nothing).
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -177,8 +178,6 @@ class ModelConfig:
             raise SkinfreeError(f"model.base_history must list distinct lags >= 1 frame, got {self.base_history}")
         if not self.base_history_linear >= 0:
             raise SkinfreeError(f"model.base_history_linear must be >= 0, got {self.base_history_linear}")
-        if self.base_garment_bones and self.base != "ridge":
-            raise SkinfreeError("model.base_garment_bones needs model.base=ridge")
         if self.base_kernel > 0 and self.base != "ridge":
             raise SkinfreeError("model.base_kernel needs model.base=ridge (with model.base=template set "
                                 "model.base_kernel=0 too)")
@@ -195,7 +194,10 @@ def cpu_model_config() -> ModelConfig:
     (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt), with a Gaussian kernel
     beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips) that also
     sees the body's change since 3 and 9 frames before (benchmark RMSE: see the README's ablation ``no_history``),
-    and, on loose garments, a per-pixel anchor gain (the README's ablation ``no_anchor_gain``)."""
+    on loose garments a per-pixel anchor gain (the README's ablation ``no_anchor_gain``), 128 components of the
+    body image (32 before: benchmark RMSE 0.3-1.3 mm lower on every garment) weighed by the garment's bones
+    (benchmark RMSE 1.3-1.5 mm lower on dress, pants and t-shirt, inert on the skirt; ablations
+    ``components_32`` and ``no_garment_bones``)."""
     return ModelConfig(
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),
         refine=RefineConfig(num_blocks=2, num_heads=3),
@@ -207,4 +209,6 @@ def cpu_model_config() -> ModelConfig:
         base_history=[3, 9],
         base_anchor_gain=0.5,
         base_anchor_gain_loose_only=True,
+        base_components=128,
+        base_garment_bones=True,
     )

@@ -63,7 +63,8 @@ def _methods() -> dict[str, BenchMethod]:
               "no_anchor": "w/o kernel or pixel anchor (plain ridge base)",
               "no_history": "w/o motion history (kernel on the current frame)",
               "no_anchor_gain": "anchor without gain", "anchor_gain_all": "anchor gain on every garment",
-              "garment_bones": "ridge base on the garment's bones"}
+              "no_garment_bones": "ridge base on every body pixel (not the garment's bones)",
+              "components_32": "ridge base on 32 components"}
     ms += [BenchMethod(k, labels.get(k, k), "train", "ours", tuple(v)) for k, v in NETWORK_ABLATIONS.items()]
     return {m.name: m for m in ms}
 
