@@ -1,0 +1,50 @@
+"""benchmarks/results_table.py: merging per-garment benchmark runs into one results document."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from results_table import merge, table  # noqa: E402
+
+
+def _doc(garment: str, ours: float, lbs: float, command: str) -> dict:
+    figs = lambda r: {"rmse_mm": r, "hausdorff_mm": 3 * r, "sted": r / 100, "inside_pct": 0.0, "train_minutes": 1.0}
+    return {"command": command, "commit": None, "methods": {"ours": {garment: figs(ours)}, "lbs": {garment: figs(lbs)}}}
+
+
+def test_merge_joins_garments_and_refuses_two_figures_for_one_cell():
+    a, b = _doc("skirt", 30.0, 35.0, "run a"), _doc("dress", 44.0, 54.0, "run b")
+    m = merge([a, b], commit="abc1234")
+    assert m["methods"]["ours"] == {"dress": b["methods"]["ours"]["dress"], "skirt": a["methods"]["ours"]["skirt"]}
+    assert m["commit"] == "abc1234" and m["command"] == "run a ; run b"
+    assert [r["garments"] for r in m["runs"]] == [["skirt"], ["dress"]]
+    assert merge([a, a])["methods"] == a["methods"]  # the same run twice is not a conflict
+    with pytest.raises(ValueError, match="two runs"):
+        merge([a, _doc("skirt", 31.0, 35.0, "run c")])
+    t = table(m["methods"], "rmse_mm", ["ours", "lbs"]).splitlines()
+    assert t[2] == "| ours | **44.00** | **30.00** |" and t[3] == "| lbs | 54.00 | 35.00 |"
+
+
+def test_cli_writes_the_merge_with_the_previous_document(tmp_path):
+    paths = []
+    for i, d in enumerate([_doc("skirt", 30.0, 35.0, "run a"), _doc("dress", 44.0, 54.0, "run b")]):
+        paths.append(tmp_path / f"r{i}.json")
+        paths[-1].write_text(json.dumps(d))
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(_doc("pants", 40.0, 60.0, "old run")))
+    out = tmp_path / "out.json"
+    script = str(REPO / "benchmarks" / "results_table.py")
+    r = subprocess.run([sys.executable, script, *map(str, paths), "--write", str(out), "--commit", "abc1234",
+                        "--previous", str(old)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert set(doc["methods"]["ours"]) == {"dress", "skirt"} and doc["previous"]["methods"]["ours"].keys() == {"pants"}
+    assert "| ours | **44.00** | **30.00** |" in r.stdout
+    bad = subprocess.run([sys.executable, script, str(tmp_path / "missing.json")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "cannot read" in bad.stderr and "Traceback" not in bad.stderr
