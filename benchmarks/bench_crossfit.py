@@ -74,7 +74,8 @@ def main() -> int:
 
     def fit(r, sel: np.ndarray) -> None:
         s = torch.from_numpy(np.nonzero(sel)[0])
-        r.fit(g, tr["body_pos"][s], tr["target_pos"][s], mask, tr["template_pos"][0], tr[hist][s] if hist else None)
+        r.fit(g, tr["body_pos"][s], tr["target_pos"][s], mask, tr["template_pos"][0], tr[hist][s] if hist else None,
+              tr["loose"], body_weight=tr["body_weight"])
 
     def image_error(pred: torch.Tensor) -> str:
         e = (pred - te["target_pos"]).norm(dim=2)[:, pix].mean(1) * mm

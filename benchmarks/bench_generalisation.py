@@ -75,7 +75,6 @@ def main() -> int:
     from skinfree.errors import SkinfreeError
     from skinfree.model.config import cpu_model_config
     from skinfree.model.linear_base import RidgeBase
-    from skinfree.render.image_dataset import RenderCache
     from skinfree.threads import set_threads
 
     set_threads(a.threads)
@@ -105,14 +104,14 @@ def main() -> int:
     def join(*parts: dict) -> dict:
         return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
 
-    loose = bool(RenderCache(a.data, resolution=64).dataset.template(g).loose)
+    loose = tr["loose"]
 
     def predict(fit: dict, held: dict, base_cfg=None) -> torch.Tensor:
         """(F, V, 3, H, W) the held frames' images under the base (``base_cfg``, default the CPU config's) fitted
         on the fit frames."""
         r = RidgeBase.from_config(base_cfg or cfg).for_modality("pos")
         r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"),
-              loose)
+              loose, body_weight=tr["body_weight"])
         n = len(held["body_pos"])
         return torch.cat([r([g] * len(s), held["body_pos"][s], held["body_pos_history"][s] if lags else None)
                           for s in torch.arange(n).split(64)])
@@ -450,7 +449,7 @@ def root(data: str, cfg, tr: dict, te: dict, mask: torch.Tensor, mm: float, pix:
     # the base's own fit (PCA, anchor), then its kernel solve with the root features appended
     r = RidgeBase.from_config(cfg)
     r.fit(g, tr["body_pos"].float(), tr["target_pos"].float(), mask, tr["template_pos"][0].float(),
-          tr["body_pos_history"].float())
+          tr["body_pos_history"].float(), body_weight=tr["body_weight"])
     p = {f: getattr(r, r._key(g, f)).double() for f in ("mean_x", "basis", "anchor_mask", "anchor_const")}
     xi, yi, ai = (getattr(r, r._key(g, f)) for f in ("x_index", "y_index", "anchor_index"))
 

@@ -60,7 +60,8 @@ def fit_base(net, b: dict, modality: str) -> None:
         return
     net.ridge.for_modality(modality)
     hist = b["body_pos_history"] if net.ridge.uses_history() else None
-    net.ridge.fit("shirt", b["body_pos"], b["target_pos"], b["mask"][0], b["template_pos"][0], hist)
+    ones = torch.ones_like(b["mask"][0])  # the garment's bones weigh the components at no cost to prediction
+    net.ridge.fit("shirt", b["body_pos"], b["target_pos"], b["mask"][0], b["template_pos"][0], hist, body_weight=ones)
 
 
 def bench(name: str, steps: int, frames: int, batch_size: int | None, compile_nets: bool = False) -> dict:

@@ -58,7 +58,8 @@ def _predictor(a, ds):
                 hist = (torch.rand(shape[0], len(net.ridge.history), *shape[1:], generator=g)
                         if net.ridge.uses_history() else None)
                 net.ridge.fit(name, torch.rand(shape, generator=g), torch.rand(shape, generator=g),
-                              torch.ones(2, 1, size, size), torch.rand(shape[1:], generator=g), hist)
+                              torch.ones(2, 1, size, size), torch.rand(shape[1:], generator=g), hist,
+                              body_weight=torch.ones(2, 1, size, size))
     gp.net = TransferPredictor(nets, cfg, precision=a.precision)
     gp.templates = ds.template_names
     base = f", ridge base ({cfg.model.base_components} components, fitted to noise)" if cfg.model.base == "ridge" else ""
