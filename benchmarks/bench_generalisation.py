@@ -1,7 +1,7 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes where curve drop ceiling arx root mirror velocity coverage extra] [--draws 6]
+        [--probes where curve drop ceiling arx root mirror velocity parts coverage extra] [--draws 6]
         [--extra-train DATASET] [--components K] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
@@ -33,6 +33,12 @@ in the clip name) / all.
   base's linear part (``model.base_history_linear`` 1 and 3), and as a per-pixel term (each garment pixel moves
   with its anchor body pixel's change by a per-pixel ridge, damping 0.1 and 1 times the mean feature variance;
   the base fits what remains).
+- ``parts``: one base per part of the garment instead of one for all of it, so that a motion unlike any training
+  frame as a whole can still be like one limb by limb: the garment's vertices are grouped by the bone that
+  carries most of their (nearest-body-vertex) skinning, groups under ``--part-min`` of the vertices joining the
+  nearest larger one; each part's base weighs the body pixels by the share of their skinning on that part's bones
+  (as ``model.base_garment_bones`` does for the whole garment), and each garment pixel blends the parts' bases
+  by the shares of its own vertices (the template's part labels rendered like any vertex attribute).
 - ``coverage``: for each test clip, how far its body images lie from the nearest training frame's (RMS over the
   body pixels, mm; the images the networks and the base see, so a freedom they do not show counts for nothing),
   which training clip holds most of those neighbours, and the image error of predicting each frame by its
@@ -53,7 +59,7 @@ import torch
 
 from _frames import stack_frames
 
-PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "coverage", "extra")
+PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "parts", "coverage", "extra")
 
 
 def main() -> int:
@@ -64,6 +70,7 @@ def main() -> int:
     ap.add_argument("--draws", type=int, default=6, help="random clip subsets per size (curve)")
     ap.add_argument("--extra-train", help="a dataset on the same templates whose training clips the extra probe adds")
     ap.add_argument("--components", type=int, help="the base's principal components (default: the CPU config's)")
+    ap.add_argument("--part-min", type=float, default=0.1, help="smallest part, as a share of the vertices (parts)")
     ap.add_argument("--threads", type=int)
     a = ap.parse_args()
     if "extra" in a.probes and not a.extra_train:
@@ -80,6 +87,9 @@ def main() -> int:
     set_threads(a.threads)
     if a.draws < 1 or (a.components is not None and a.components < 1):
         print("--draws and --components must be at least 1", file=sys.stderr)
+        return 2
+    if not 0 < a.part_min < 1:
+        print("--part-min must lie between 0 and 1", file=sys.stderr)
         return 2
     cfg = cpu_model_config()
     if a.components:
@@ -106,12 +116,12 @@ def main() -> int:
 
     loose = tr["loose"]
 
-    def predict(fit: dict, held: dict, base_cfg=None) -> torch.Tensor:
+    def predict(fit: dict, held: dict, base_cfg=None, body_weight: torch.Tensor | None = None) -> torch.Tensor:
         """(F, V, 3, H, W) the held frames' images under the base (``base_cfg``, default the CPU config's) fitted
-        on the fit frames."""
+        on the fit frames, its body pixels weighed by ``body_weight`` (V, 1, H, W) (default: the garment's bones)."""
         r = RidgeBase.from_config(base_cfg or cfg).for_modality("pos")
         r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"),
-              loose, body_weight=tr["body_weight"])
+              loose, body_weight=tr["body_weight"] if body_weight is None else body_weight)
         n = len(held["body_pos"])
         return torch.cat([r([g] * len(s), held["body_pos"][s], held["body_pos_history"][s] if lags else None)
                           for s in torch.arange(n).split(64)])
@@ -193,6 +203,9 @@ def main() -> int:
 
     if "velocity" in a.probes:
         velocity(train, test, cfg, mask, mm, pix, predict, row, full)
+
+    if "parts" in a.probes:
+        part_bases(a.data, g, train, test, tr, mm, pix, predict, row, full, a.part_min)
 
     xtr = xte = None
     if a.extra_train and {"coverage", "extra"} & set(a.probes):
@@ -284,6 +297,65 @@ def coverage(data: str, garment: str, tr: dict, te: dict, mm: float, pix: torch.
             print(f"    {c.split('__')[-1]}{tag}: {float(best[sel].mean()):.1f} mm, "
                   f"{100 * n.max() / n.sum():.0f} % from {top}, neighbour's garment {float(err[sel].mean()):.1f} mm",
                   flush=True)
+
+
+def part_labels(weights: np.ndarray, vertices: np.ndarray, min_share: float) -> np.ndarray:
+    """(N,) part of each garment vertex, 0..P-1: the bone carrying most of its skinning ``weights`` (N, J); a
+    group under ``min_share`` of the vertices joins the group of its vertices' nearest vertex outside it
+    (``vertices`` (N, 3)), smallest first."""
+    from scipy.spatial import cKDTree
+
+    lab = np.asarray(weights).argmax(1)
+    while True:
+        ids, n = np.unique(lab, return_counts=True)
+        if len(ids) == 1 or n.min() >= min_share * len(lab):
+            break
+        small = ids[np.argmin(n)]
+        inside = lab == small
+        near = cKDTree(vertices[~inside]).query(vertices[inside])[1]
+        lab[inside] = np.bincount(lab[~inside][near]).argmax()
+    return np.unique(lab, return_inverse=True)[1]
+
+
+def part_bases(data: str, g: str, train: dict, test: dict, tr: dict, mm: float, pix: torch.Tensor, predict, row,
+          full: torch.Tensor, min_share: float) -> None:
+    """One base per part of the garment, blended per pixel by the parts' shares."""
+    from skinfree.body.skinning import garment_bones, nearest_skinning_weights
+    from skinfree.render.image_dataset import RenderCache
+
+    cache = RenderCache(data, resolution=int(pix.shape[-1]))
+    body, tpl = cache.body, cache.dataset.template(g)
+    clip = next(c for c in sorted(set(tr["clip"])))
+    shape = np.asarray(cache.clip_info(clip)["body_shape"], np.float32)
+    verts = cache.template_vertices(g)
+    w = nearest_skinning_weights(verts, cache.rest_body(tpl.body_shape), body.skinning_weights)
+    lab = part_labels(w, verts, min_share)
+    k = int(lab.max()) + 1
+    with torch.no_grad():
+        share = cache.garment_renderer(g)(torch.nn.functional.one_hot(torch.from_numpy(lab), k).float())[0]
+    share = share / share.sum(1, keepdim=True).clamp_min(1e-6)  # (V, P, H, W) at the garment's pixels
+    parents = getattr(body, "bone_parents", None)
+    names = getattr(body, "bone_names", None)
+    pred = torch.zeros_like(test["target_pos"])
+    one = (predict(train, test) - test["target_pos"]).norm(dim=2)  # (F, V, H, W) the garment's one base
+    print(f"\nparts: {k} parts of the garment by the bone carrying most of a vertex's skinning (parts under "
+          f"{100 * min_share:.0f} % of the vertices joined to their neighbours)")
+    for p in range(k):
+        bones = torch.from_numpy(garment_bones(w[lab == p], parents))
+        bw = body.skinning_weights[:, bones].sum(1, keepdim=True).float()
+        with torch.no_grad():
+            weight = cache.body_renderer(g, shape)(bw)[0].clamp(0, 1)
+        own = predict(train, test, body_weight=weight.float())
+        pred += share[:, p:p + 1] * own
+        main = np.bincount(w[lab == p].argmax(1)).argmax()
+        label = names[main] if names is not None else str(main)
+        sel = (share[:, p] > 0.5) & pix
+        e_own = (own - test["target_pos"]).norm(dim=2)[:, sel].mean(1).double() * mm
+        e_one = one[:, sel].mean(1).double() * mm
+        print(f"  part {p} ({label}, {100 * float(np.mean(lab == p)):.0f} % of the vertices, {len(bones)} bones, "
+              f"{int(sel.sum())} pixels): one base {row(e_one)} -> its own {row(e_own)}", flush=True)
+    e = image_error(pred, test["target_pos"], pix, mm)
+    print(f"  blended: {row(full)} -> {row(e)}", flush=True)
 
 
 def mirror_sources(valid: torch.Tensor) -> torch.Tensor:

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,10 +38,25 @@ def test_mirror_flips_each_view_negates_x_and_is_its_own_inverse():
 
 def test_generalisation_mirror_and_velocity_probes_run_on_tiny_data(tiny_dataset_dir):
     cmd = [sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data", str(tiny_dataset_dir),
-           "--garment", "tshirt", "--probes", "mirror", "velocity", "--threads", "1"]
+           "--garment", "tshirt", "--probes", "mirror", "velocity", "parts", "--threads", "1"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     out = p.stdout
     assert "with their mirrors too" in out and "in the linear part, weight 3" in out and "damping 1:" in out
+    assert "blended:" in out and "-> its own" in out
     figures = [float(v) for v in re.findall(r"all (\d+\.\d+)\)", out)]
     assert len(figures) >= 6 and all(0 < v < 1000 for v in figures)
+
+
+def test_part_labels_merge_small_groups_into_their_neighbours():
+    from bench_generalisation import part_labels
+
+    x = np.linspace(0, 1, 20)
+    verts = np.stack([x, np.zeros(20), np.zeros(20)], 1)
+    w = np.zeros((20, 4))
+    w[:9, 1] = 1  # 9 vertices on bone 1, 10 on bone 3, one stray on bone 2 inside bone 3's run
+    w[9:, 3] = 1
+    w[15] = [0, 0, 1, 0]
+    lab = part_labels(w, verts, 0.2)
+    assert lab.tolist() == [0] * 9 + [1] * 11  # the stray joins its neighbours; labels run 0..P-1
+    assert part_labels(w, verts, 0.6).tolist() == [0] * 20  # the smaller of the two joins the larger
