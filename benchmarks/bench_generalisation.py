@@ -1,7 +1,7 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes where curve drop ceiling arx root mirror velocity parts coverage extra] [--draws 6]
+        [--probes where curve drop ceiling arx root mirror velocity parts blend coverage extra] [--draws 6]
         [--extra-train DATASET] [--components K] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
@@ -39,6 +39,9 @@ in the clip name) / all.
   nearest larger one; each part's base weighs the body pixels by the share of their skinning on that part's bones
   (as ``model.base_garment_bones`` does for the whole garment), and each garment pixel blends the parts' bases
   by the shares of its own vertices (the template's part labels rendered like any vertex attribute).
+- ``blend``: the base with the body pixels weighed by the garment's bones (the default) and the base with every
+  body pixel alike, their predictions averaged with a share of 1/4, 1/2 and 3/4 for the second: whether the
+  two err apart (the second keeps the forearms, which an arm raise may need).
 - ``coverage``: for each test clip, how far its body images lie from the nearest training frame's (RMS over the
   body pixels, mm; the images the networks and the base see, so a freedom they do not show counts for nothing),
   which training clip holds most of those neighbours, and the image error of predicting each frame by its
@@ -59,7 +62,8 @@ import torch
 
 from _frames import stack_frames
 
-PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "parts", "coverage", "extra")
+PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "parts", "blend", "coverage",
+          "extra")
 
 
 def main() -> int:
@@ -203,6 +207,23 @@ def main() -> int:
 
     if "velocity" in a.probes:
         velocity(train, test, cfg, mask, mm, pix, predict, row, full)
+
+    if "blend" in a.probes:
+        alike = predict(train, test, body_weight=torch.ones_like(tr["body_weight"]))
+        e_alike = image_error(alike, test["target_pos"], pix, mm)
+        print(f"\nblend: the garment's bones {row(full)}; every body pixel alike {row(e_alike)}")
+        if bool((tr["body_weight"] == 1).all()):
+            print("  (every body pixel of this garment lies on its bones: the two are one base)")
+        else:
+            bones = predict(train, test)
+            for share in (0.25, 0.5, 0.75):
+                e = image_error((1 - share) * bones + share * alike, test["target_pos"], pix, mm)
+                print(f"  {share:g} of the second: {row(e)}", flush=True)
+            for c in sorted(set(te["clip"])):
+                sel = torch.from_numpy(te["clip"] == c)
+                mix = image_error(0.5 * (bones[sel] + alike[sel]), test["target_pos"][sel], pix, mm)
+                print(f"    {c.split('__')[-1]}: {float(full[sel].mean()):.2f} / {float(e_alike[sel].mean()):.2f} "
+                      f"/ half each {float(mix.mean()):.2f}", flush=True)
 
     if "parts" in a.probes:
         part_bases(a.data, g, train, test, tr, mm, pix, predict, row, full, a.part_min)

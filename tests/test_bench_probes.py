@@ -38,12 +38,12 @@ def test_mirror_flips_each_view_negates_x_and_is_its_own_inverse():
 
 def test_generalisation_mirror_and_velocity_probes_run_on_tiny_data(tiny_dataset_dir):
     cmd = [sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data", str(tiny_dataset_dir),
-           "--garment", "tshirt", "--probes", "mirror", "velocity", "parts", "--threads", "1"]
+           "--garment", "tshirt", "--probes", "mirror", "velocity", "parts", "blend", "--threads", "1"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     out = p.stdout
     assert "with their mirrors too" in out and "in the linear part, weight 3" in out and "damping 1:" in out
-    assert "blended:" in out and "-> its own" in out
+    assert "blended:" in out and "-> its own" in out and "blend: the garment's bones" in out
     figures = [float(v) for v in re.findall(r"all (\d+\.\d+)\)", out)]
     assert len(figures) >= 6 and all(0 < v < 1000 for v in figures)
 
