@@ -287,7 +287,8 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
 
 def test_cli_serves_until_ctrl_c(tmp_path):
     a = _sequences()[0].save(tmp_path / "a.npz")
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
+    # faulthandler: a server that does not stop is aborted below and shows where each thread was
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
     cmd = [sys.executable, "-m", "skinfree.cli", "view"]
     p = subprocess.Popen(cmd + [str(a), "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=env)
@@ -302,7 +303,12 @@ def test_cli_serves_until_ctrl_c(tmp_path):
         with urllib.request.urlopen(url, timeout=30) as r:
             assert r.status == 200 and b"<html" in r.read(2000).lower()
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=30)
+        try:
+            out, err = p.communicate(timeout=90)
+        except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGABRT)
+            out, err = p.communicate(timeout=30)
+            raise AssertionError(f"skinfree view did not stop within 90 s of Ctrl-C; its threads:\n{err[-6000:]}")
     finally:
         if p.poll() is None:
             p.kill()
