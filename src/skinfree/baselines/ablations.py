@@ -27,7 +27,7 @@ so the ablated model trains and is evaluated exactly like ours:
   alike instead of by the share of its skinning on the bones that carry the garment
   (``model.base_garment_bones``); on a garment every bone carries (the skirt) it equals ours.
 - ``components_32`` (ridge base on 32 components): the ridge base reads 32 principal components of the body
-  image instead of 128 (``model.base_components``), the CPU default until session 19.
+  image instead of 128 (``model.base_components``), the previous CPU default.
 """
 
 from __future__ import annotations

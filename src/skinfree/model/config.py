@@ -195,8 +195,8 @@ def cpu_model_config() -> ModelConfig:
     beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips) that also
     sees the body's change since 3 and 9 frames before (benchmark RMSE: see the README's ablation ``no_history``),
     on loose garments a per-pixel anchor gain (the README's ablation ``no_anchor_gain``), 128 components of the
-    body image (32 before: benchmark RMSE 0.3-1.3 mm lower on every garment) weighed by the garment's bones
-    (benchmark RMSE 1.3-1.5 mm lower on dress, pants and t-shirt, inert on the skirt; ablations
+    body image (32 before: benchmark RMSE 0.3-1.3 mm lower on dress, skirt and pants) weighed by the garment's
+    bones (benchmark RMSE 0.7-1.5 mm lower on dress, pants and t-shirt, inert on the skirt; ablations
     ``components_32`` and ``no_garment_bones``)."""
     return ModelConfig(
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),

@@ -61,8 +61,8 @@ beside a dress no longer steer it. They are a fifth of the dress's body pixels a
 variance, and real motion capture holds its arms in ways no training clip does: the held-out CMU walk's nearest
 training frame by body image differs most in the forearms and wrists (45-51 degrees). The anchor is unchanged.
 Benchmark dress, test image error in mm, procedural / mocap: 29.22 / 42.89 -> 28.29 / 40.86; RMSE through the
-networks and fusion: 46.84 -> 45.20 (the README's session-18 sections, with its validation on held-out groups of
-training clips; the ablation ``no_garment_bones`` since it became the CPU default).
+networks and fusion: 46.84 -> 45.20 (the README's section "The forearms steer the base", with its validation on
+held-out groups of training clips; the ablation ``no_garment_bones`` since it became the CPU default).
 """
 
 from __future__ import annotations
