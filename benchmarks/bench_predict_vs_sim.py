@@ -8,8 +8,10 @@ Simulates the clip with newton (the dataset's simulation settings, after a kerne
 it (body, render, networks, fusion, timed apart). With ``--run`` the run's trained networks are used;
 without, networks of ``--config`` with random weights (the same cost: timing does not depend on the
 weights) and the dataset's templates. ``--sweep`` also times prediction at other batch sizes (frames per
-network and fusion call), in the same run, against ``--batch``. The last line is ``ratio: X.X`` (simulate /
-predict seconds per frame, at ``--batch``).
+network and fusion call), in the same run, against ``--batch``. The networks' FLOP floor is their FLOPs at the
+machine's 1024^2 matmul rate, sampled before and after each timed batch (the median; the range is printed, and
+on a shared host it can span a factor of two). The last line is ``ratio: X.X`` (simulate / predict seconds per
+frame, at ``--batch``).
 """
 
 from __future__ import annotations
@@ -76,10 +78,18 @@ def _history(gp, garment: str, img: dict) -> dict | None:
     return {"pos": earlier_frames(img["body_pos"], torch.arange(img["body_pos"].shape[0]), lags)}
 
 
-def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch, precision: str = "fp32"
-                   ) -> tuple[float, float]:
-    """(GFLOP per frame of both networks, measured matmul GFLOP/s at ``precision``): the FLOP floor of the
-    networks is their FLOPs at the machine's matmul throughput."""
+def matmul_rate(precision: str = "fp32", reps: int = 8) -> float:
+    """GFLOP/s of a 1024^2 matmul at ``precision`` on this process's threads, over ``reps`` products (one warm-up)."""
+    x = torch.randn(1024, 1024, dtype=torch.bfloat16 if precision == "bf16" else torch.float32)
+    x @ x
+    t = time.perf_counter()
+    for _ in range(reps):
+        x @ x
+    return reps * 2 * 1024 ** 3 / (time.perf_counter() - t) / 1e9
+
+
+def _network_flops(gp, garment, tmpl_img, body, poses, trans, shape, batch) -> float:
+    """GFLOP per frame of both networks (the template encoding included, as prediction pays it once)."""
     from _flops import flop_counter
 
     out = body.forward(poses[:batch], trans[:batch], shape)
@@ -88,14 +98,7 @@ def _network_floor(gp, garment, tmpl_img, body, poses, trans, shape, batch, prec
     with flop_counter() as fc:
         gp.net.predict(garment, {"pos": tmpl_img["template_pos"], "nrm": tmpl_img["template_nrm"]},
                        {"pos": img["body_pos"], "nrm": img["body_nrm"]}, _history(gp, garment, img))
-    gflop = fc.get_total_flops() / 1e9 / batch
-    x = torch.randn(1024, 1024, dtype=torch.bfloat16 if precision == "bf16" else torch.float32)
-    x @ x
-    t = time.perf_counter()
-    for _ in range(8):
-        x @ x
-    peak = 8 * 2 * 1024 ** 3 / (time.perf_counter() - t) / 1e9
-    return gflop, peak
+    return fc.get_total_flops() / 1e9 / batch
 
 
 def main() -> int:
@@ -190,10 +193,14 @@ def main() -> int:
         if timed:
             for k, dt in zip(parts, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
                 parts[k] += dt
+            # the floor's rate beside each batch: on a shared host one sample at the end can miss the state
+            # the networks ran in by a factor of two
+            rates.append(matmul_rate(a.precision))
 
     def per_frame(batch: int) -> dict[str, float]:
         parts.update(dict.fromkeys(names, 0.0))
         run_batch(slice(0, min(batch, a.frames)), timed=False)
+        rates.append(matmul_rate(a.precision))
         for s in range(0, a.frames, batch):
             run_batch(slice(s, min(a.frames, s + batch)), timed=True)
         return {k: v / a.frames for k, v in parts.items()}
@@ -201,7 +208,9 @@ def main() -> int:
     if any(b < 1 for b in [a.batch, *a.sweep]):
         print("error: batch sizes must be >= 1", file=sys.stderr)
         return 2
+    rates: list[float] = []
     per = per_frame(a.batch)
+    first_rates = list(rates)
     for b in a.sweep:  # same clip, same process; --batch again after, so drift shows
         pb = per_frame(b)
         print(f"batch {b:3d}: " + ", ".join(f"{k} {1000 * v:.1f}" for k, v in pb.items()) + " ms/frame; "
@@ -211,14 +220,15 @@ def main() -> int:
         again = per_frame(a.batch)
         print(f"batch {a.batch:3d}: " + ", ".join(f"{k} {1000 * v:.1f}" for k, v in again.items()) + " ms/frame "
               f"(again; first {1000 * sum(per.values()):.1f} ms/frame in all)")
-    floor = _network_floor(gp, a.garment, tmpl_img, body, poses, trans, shape, min(a.batch, a.frames), a.precision)
+    gflop = _network_flops(gp, a.garment, tmpl_img, body, poses, trans, shape, min(a.batch, a.frames))
     pred = sum(per.values())
     print(f"simulate: {sim:.3f} s/frame")
     print("predict:  {:.3f} s/frame (".format(pred) + ", ".join(f"{k} {v:.4f}" for k, v in per.items()) + ")")
-    gflop, peak = floor
+    peak = float(np.median(first_rates))
     print(f"networks: {gflop:.2f} GFLOP/frame; floor {1000 * gflop / peak:.1f} ms/frame at this machine's "
-          f"{peak:.0f} GFLOP/s ({a.precision} matmul, same threads); measured {1000 * per['networks']:.1f} ms/frame = "
-          f"{per['networks'] * peak / gflop:.2f}x the floor")
+          f"{peak:.0f} GFLOP/s ({a.precision} matmul, same threads; median of {len(first_rates)} samples taken "
+          f"between the timed batches, {min(first_rates):.0f}-{max(first_rates):.0f}); measured "
+          f"{1000 * per['networks']:.1f} ms/frame = {per['networks'] * peak / gflop:.2f}x the floor")
     print(f"ratio: {sim / pred:.1f}")
     return 0
 

@@ -290,8 +290,10 @@ def test_cli_serves_until_ctrl_c(tmp_path):
     # faulthandler: a server that does not stop is aborted below and shows where each thread was
     env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
     cmd = [sys.executable, "-m", "skinfree.cli", "view"]
+    # Ctrl-C as a terminal sends it: a suite started in the background (`make test &`) hands its children
+    # SIGINT ignored, and Python then installs no KeyboardInterrupt for it
     p = subprocess.Popen(cmd + [str(a), "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env=env)
+                         env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         import select
 
