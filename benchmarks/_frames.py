@@ -14,7 +14,8 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     (F,) bool (``@`` in the clip id), ``mask`` (V, 1, H, W) the garment's silhouette, ``body_weight`` (V, 1, H, W)
     the share of each body pixel's skinning on the garment's bones (``model.base_garment_bones``; on the body of
     the garment's first clip of the split, as training takes it), ``loose`` whether the garment hangs free of the
-    body (the anchor gain's switch) and ``mm`` the millimetres per image unit; with ``history`` (lags in frames) also ``body_pos_history`` (F, L, V, 3, H, W), the body
+    body (the anchor gain's switch) and ``mm`` the millimetres per image unit; with ``history`` (lags in frames)
+    also ``body_pos_history`` (F, L, V, 3, H, W), the body
     images those frames before (as ``model.base_history`` takes them). ``encoding``: another dataset's
     position encoding (default: this one's), returned as ``encoding``.
 
@@ -34,8 +35,7 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     out["frame"] = np.array([int(it["frame"]) for it in items])
     out["mocap"] = torch.tensor(["@" in c for c in out["clip"]])
     out["mask"] = items[0]["mask"]
-    info = next(i for i in map(ds.cache.clip_info, ds.clip_ids) if i["template"] == garment)
-    out["body_weight"] = ds.cache.garment_bone_weight(garment, np.asarray(info["body_shape"], np.float32)).float()
+    out["body_weight"] = ds.garment_bone_weight(garment).float()
     out["loose"] = bool(ds.cache.dataset.template(garment).loose)
     out["mm"] = float(np.asarray(ds.cache.encoding().scale).reshape(-1)[0]) * 1000
     out["encoding"] = ds.cache.encoding()

@@ -528,6 +528,12 @@ class FrameImageDataset(ClipFrames):
     def templates(self) -> list[str]:
         return sorted({self.cache._clip_info_mem(c)["template"] for c in self.clip_ids})
 
+    def garment_bone_weight(self, template: str) -> torch.Tensor:
+        """(V, 1, H, W) :meth:`RenderCache.garment_bone_weight` of ``template`` on the body raster of its first clip
+        here (a garment's clips may differ in shape)."""
+        info = next(i for i in map(self.cache.clip_info, self.clip_ids) if i["template"] == template)
+        return self.cache.garment_bone_weight(template, np.asarray(info["body_shape"], np.float32))
+
     def frame(self, clip_id: str, k: int) -> dict:
         item = self.cache.frame_images(clip_id, k)
         if self.history:

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
-import numpy as np
 import torch
 import torch.distributed as tdist
 from torch.utils.data import DataLoader, Dataset
@@ -261,9 +260,7 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
             if fds is None:
                 raise SkinfreeError("model.base_garment_bones needs a rendered dataset (its body raster and "
                                     "skinning); set model.base_garment_bones=false")
-            # on the body raster of the garment's first clip's shape (a garment's clips may differ in shape)
-            info = next(i for i in map(fds.cache.clip_info, fds.clip_ids) if i["template"] == g)  # type: ignore
-            weight = fds.cache.garment_bone_weight(g, np.asarray(info["body_shape"], np.float32))  # type: ignore
+            weight = fds.garment_bone_weight(g)  # type: ignore[attr-defined]
         out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
                                items[idx[0]][f"template_{modality}"].float(), hist, loose.get(g, False), weight)
         if not quiet:
