@@ -148,7 +148,8 @@ def main() -> int:
     print(f"{g}: {len(clips)} training clips ({len(tr['clip'])} frames), {len(te['clip'])} test frames "
           f"({int(mocap.sum())} mocap); base: kernel weight {cfg.base_kernel:g}, width {cfg.base_kernel_width:g}, "
           f"{cfg.base_components} components, history {list(lags)}; test image error mm procedural / mocap")
-    per_pixel = pixel_error(train, test)
+    base = predict(train, test)  # the default base on every training clip, which several probes compare with
+    per_pixel = (base - test["target_pos"]).norm(dim=2)[:, pix].double() * mm
     full = per_pixel.mean(1)
     print(f"all {len(clips)} training clips: {row(full)}", flush=True)
     rng = np.random.default_rng(0)
@@ -215,7 +216,7 @@ def main() -> int:
         if bool((tr["body_weight"] == 1).all()):
             print("  (every body pixel of this garment lies on its bones: the two are one base)")
         else:
-            bones = predict(train, test)
+            bones = base
             for share in (0.25, 0.5, 0.75):
                 e = image_error((1 - share) * bones + share * alike, test["target_pos"], pix, mm)
                 print(f"  {share:g} of the second: {row(e)}", flush=True)
@@ -226,7 +227,7 @@ def main() -> int:
                       f"/ half each {float(mix.mean()):.2f}", flush=True)
 
     if "parts" in a.probes:
-        part_bases(a.data, g, train, test, tr, mm, pix, predict, row, full, a.part_min)
+        part_bases(a.data, g, train, test, tr, mm, pix, predict, row, full, a.part_min, base)
 
     xtr = xte = None
     if a.extra_train and {"coverage", "extra"} & set(a.probes):
@@ -339,7 +340,7 @@ def part_labels(weights: np.ndarray, vertices: np.ndarray, min_share: float) -> 
 
 
 def part_bases(data: str, g: str, train: dict, test: dict, tr: dict, mm: float, pix: torch.Tensor, predict, row,
-          full: torch.Tensor, min_share: float) -> None:
+          full: torch.Tensor, min_share: float, base: torch.Tensor) -> None:
     """One base per part of the garment, blended per pixel by the parts' shares."""
     from skinfree.body.skinning import garment_bones, nearest_skinning_weights
     from skinfree.render.image_dataset import RenderCache
@@ -358,7 +359,7 @@ def part_bases(data: str, g: str, train: dict, test: dict, tr: dict, mm: float, 
     parents = getattr(body, "bone_parents", None)
     names = getattr(body, "bone_names", None)
     pred = torch.zeros_like(test["target_pos"])
-    one = (predict(train, test) - test["target_pos"]).norm(dim=2)  # (F, V, H, W) the garment's one base
+    one = (base - test["target_pos"]).norm(dim=2)  # (F, V, H, W) the garment's one base
     print(f"\nparts: {k} parts of the garment by the bone carrying most of a vertex's skinning (parts under "
           f"{100 * min_share:.0f} % of the vertices joined to their neighbours)")
     for p in range(k):
