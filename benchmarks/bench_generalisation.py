@@ -1,7 +1,8 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes where curve drop ceiling arx root mirror velocity parts blend coverage extra] [--draws 6]
+        [--probes where curve drop ceiling arx root mirror velocity parts blend lags anchors coverage extra]
+        [--draws 6]
         [--extra-train DATASET] [--components K] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
@@ -42,6 +43,13 @@ in the clip name) / all.
 - ``blend``: the base with the body pixels weighed by the garment's bones (the default) and the base with every
   body pixel alike, their predictions averaged with a share of 1/4, 1/2 and 3/4 for the second: whether the
   two err apart (the second keeps the forearms, which an arm raise may need).
+- ``lags``: other sets of history lags (``model.base_history``) than the default's, and none: whether the
+  Gaussian part's view of the past is what limits it (no validation: a large test gain would then be validated).
+- ``anchors``: each garment pixel follows a per-pixel linear map of more than its own body pixel, the body pixel
+  at its left-right mirror too (a hem spans both legs; the mirror's nearest covered pixel), in the same channel
+  or in all three channels of both; fitted per pixel and channel by least squares shrunk towards the default
+  anchor (own pixel, factor 1) with damping 1 times each feature's variance, which for the own pixel alone is
+  the default's anchor gain of 0.5 (printed first as a check); the kernel base, unanchored, fits what remains.
 - ``coverage``: for each test clip, how far its body images lie from the nearest training frame's (RMS over the
   body pixels, mm; the images the networks and the base see, so a freedom they do not show counts for nothing),
   which training clip holds most of those neighbours, and the image error of predicting each frame by its
@@ -62,8 +70,8 @@ import torch
 
 from _frames import stack_frames
 
-PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "parts", "blend", "coverage",
-          "extra")
+PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "parts", "blend", "lags",
+          "anchors", "coverage", "extra")
 
 
 def main() -> int:
@@ -228,6 +236,16 @@ def main() -> int:
 
     if "parts" in a.probes:
         part_bases(a.data, g, train, test, tr, mm, pix, predict, row, full, a.part_min, base)
+
+    if "lags" in a.probes:
+        try:
+            lag_sets(a.data, g, cfg, tr, mask, mm, pix, row, full)
+        except SkinfreeError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+
+    if "anchors" in a.probes:
+        more_anchors(train, test, tr, cfg, mask, mm, pix, predict, row, full)
 
     xtr = xte = None
     if a.extra_train and {"coverage", "extra"} & set(a.probes):
@@ -484,6 +502,94 @@ def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: t
         rest = dict(train, target_pos=(train["target_pos"] - term(xc, coef)).float())
         e = image_error(predict(rest, test).double() + term(xt, coef) * mask, test["target_pos"], pix, mm)
         print(f"  per pixel at the anchor, damping {damp:g}: {row(e)}", flush=True)
+
+
+LAG_SETS = ((), (2, 6, 12), (3, 9, 18), (1, 3, 6, 12), (2, 4, 8, 16))
+
+
+def lag_sets(data: str, g: str, cfg, tr: dict, mask: torch.Tensor, mm: float, pix: torch.Tensor, row,
+             full: torch.Tensor) -> None:
+    """The lags probe (see the module docstring)."""
+    import copy
+
+    from skinfree.model.linear_base import RidgeBase
+
+    union = sorted({lag for s in LAG_SETS for lag in s} | set(cfg.history_lags()))
+    trh = stack_frames(data, "train", g, 64, history=tuple(union))
+    teh = stack_frames(data, "test", g, 64, history=tuple(union))
+    print(f"\nlags: the Gaussian part's history lags (default {cfg.history_lags()}: {row(full)})")
+    for lags in LAG_SETS:
+        c = copy.deepcopy(cfg)
+        c.base_history = list(lags)
+        cols = [union.index(lag) for lag in lags]
+        hist = {k: d["body_pos_history"][:, cols].float() if lags else None for k, d in (("tr", trh), ("te", teh))}
+        r = RidgeBase.from_config(c).for_modality("pos")
+        r.fit(g, trh["body_pos"].float(), trh["target_pos"].float(), mask, tr["template_pos"][0].float(), hist["tr"],
+              tr["loose"], body_weight=tr["body_weight"])
+        b = teh["body_pos"].float()
+        pred = torch.cat([r([g] * len(s), b[s], None if hist["te"] is None else hist["te"][s])
+                          for s in torch.arange(len(b)).split(64)])
+        print(f"  {list(lags) or 'none'}: {row(image_error(pred, teh['target_pos'], pix, mm))}", flush=True)
+
+
+def shrunk_anchor(f: torch.Tensor, y: torch.Tensor, prior: torch.Tensor | int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-output least squares ``y ~ f beta + const``, shrunk towards ``beta = e_prior`` with damping 1 times each
+    feature's variance: f (T, D, m) features, y (T, D) targets, prior (D,) or an int, the feature whose prior factor is
+    1 (the others 0). Returns beta (D, m) and const (D,). With one feature this is the base's anchor gain of 0.5:
+    ``beta = 1 + (g - 1) / 2`` for ``g`` the least-squares factor."""
+    fm, ym = f.mean(0), y.mean(0)
+    fc, yc = f - fm, y - ym
+    gram = torch.einsum("tdi,tdj->dij", fc, fc) / len(f)
+    cov = torch.einsum("tdi,td->di", fc, yc) / len(f)
+    b0 = torch.zeros(f.shape[1], f.shape[2], dtype=f.dtype)
+    b0[torch.arange(f.shape[1]), prior] = 1
+    damp = torch.diag_embed(gram.diagonal(dim1=1, dim2=2).clamp(min=1e-10))
+    beta = b0 + torch.linalg.solve(gram + damp, (cov - (gram @ b0[..., None])[..., 0])[..., None])[..., 0]
+    return beta, ym - (fm * beta).sum(1)
+
+
+def more_anchors(train: dict, test: dict, tr: dict, cfg, mask: torch.Tensor, mm: float, pix: torch.Tensor,
+                 predict, row, full: torch.Tensor) -> None:
+    """The anchors probe (see the module docstring)."""
+    import copy
+
+    from skinfree.model.linear_base import nearest_covered
+
+    v, _, h, w = mask.shape
+    yi = torch.nonzero((mask > 0.5).expand(v, 3, h, w).reshape(-1)).squeeze(1)
+    src = nearest_covered(train["body_pos"].abs().amax((0, 2)) > 0)
+    vv, ch, yy, xx = (t.reshape(-1)[yi] for t in torch.meshgrid(
+        torch.arange(v), torch.arange(3), torch.arange(h), torch.arange(w), indexing="ij"))
+    own, mir = src[vv, yy, xx], src[vv, yy, w - 1 - xx]
+
+    def col(s: torch.Tensor, chan: torch.Tensor | int) -> torch.Tensor:  # flat index into V*3*H*W
+        return (s // (h * w)) * 3 * h * w + chan * h * w + s % (h * w)
+
+    def gather(d: dict, idx: torch.Tensor) -> torch.Tensor:  # (F, Dy, m)
+        return d["body_pos"].double().flatten(1)[:, idx.reshape(-1)].reshape(len(d["body_pos"]), *idx.shape)
+
+    def image(vals: torch.Tensor) -> torch.Tensor:  # (F, Dy) at the garment pixels -> (F, V, 3, H, W)
+        out = torch.zeros(len(vals), v * 3 * h * w, dtype=torch.float64)
+        out[:, yi] = vals
+        return out.view(-1, v, 3, h, w)
+
+    unanchored = copy.deepcopy(cfg)
+    unanchored.base_anchor = False
+    y = train["target_pos"].double().flatten(1)[:, yi]
+    layouts = {"own pixel (the default's anchor)": ([col(own, ch)], 0),
+               "own and mirrored pixel, same channel": ([col(own, ch), col(mir, ch)], 0),
+               "own and mirrored pixel, all three channels": ([col(s, k) for s in (own, mir) for k in range(3)], ch)}
+    print(f"\nanchors: more body pixels per garment pixel (the default: {row(full)}; a tight garment's default "
+          "follows its own pixel one for one, so the first row differs from it there)")
+    for name, (cols, prior) in layouts.items():
+        idx = torch.stack(cols, 1)
+        f = gather(train, idx)
+        beta, const = shrunk_anchor(f, y, prior)
+        rest = dict(train, target_pos=(train["target_pos"].double() - image((f * beta).sum(2) + const)).float())
+        anchor_test = image((gather(test, idx) * beta).sum(2) + const)
+        e = image_error(predict(rest, test, unanchored).double() + anchor_test, test["target_pos"], pix, mm)
+        print(f"  {name}: {row(e)}; the anchor alone {row(image_error(anchor_test, test['target_pos'], pix, mm))}",
+              flush=True)
 
 
 def root_motion(data: str, clips, lags: tuple[int, ...]) -> dict:

@@ -48,6 +48,36 @@ def test_generalisation_mirror_and_velocity_probes_run_on_tiny_data(tiny_dataset
     assert len(figures) >= 6 and all(0 < v < 1000 for v in figures)
 
 
+def test_lags_and_anchors_probes_run_on_tiny_data(tiny_dataset_dir):
+    cmd = [sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data", str(tiny_dataset_dir),
+           "--garment", "tshirt", "--probes", "lags", "anchors", "--threads", "1"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = p.stdout
+    assert "  none:" in out and "[2, 4, 8, 16]:" in out and "all three channels" in out and "the anchor alone" in out
+    figures = [float(v) for v in re.findall(r"all (\d+\.\d+)\)", out)]
+    assert len(figures) >= 1 + 5 + 6 and all(0 < v < 1000 for v in figures)
+
+
+def test_shrunk_anchor_with_one_feature_is_the_bases_half_gain_and_recovers_a_clean_map():
+    from bench_generalisation import shrunk_anchor
+
+    g = torch.Generator().manual_seed(0)
+    f = torch.randn(200, 5, 1, generator=g, dtype=torch.float64)
+    gain = torch.tensor([0.2, 0.5, 1.0, 1.7, -0.3], dtype=torch.float64)
+    y = f[..., 0] * gain + 0.3 + 0.01 * torch.randn(200, 5, generator=g, dtype=torch.float64)
+    beta, const = shrunk_anchor(f, y, 0)
+    fc, yc = f[..., 0] - f[..., 0].mean(0), y - y.mean(0)
+    ls = (fc * yc).mean(0) / (fc * fc).mean(0)
+    torch.testing.assert_close(beta[:, 0], 1 + 0.5 * (ls - 1))  # the base's anchor gain at 0.5
+    torch.testing.assert_close(const, y.mean(0) - beta[:, 0] * f[..., 0].mean(0))
+    # two features, the second carrying the signal: the shrunk fit moves most of the way towards it
+    f2 = torch.cat([f, torch.randn(200, 5, 1, generator=g, dtype=torch.float64)], 2)
+    y2 = 2.0 * f2[..., 1]
+    beta2, _ = shrunk_anchor(f2, y2, 0)
+    assert bool((beta2[:, 1] > 0.8).all()) and bool((beta2[:, 0].abs() < 0.7).all())
+
+
 def test_part_labels_merge_small_groups_into_their_neighbours():
     from bench_generalisation import part_labels
 
