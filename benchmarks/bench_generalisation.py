@@ -2,8 +2,7 @@
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
         [--probes where curve drop ceiling arx root mirror velocity parts blend lags anchors coverage extra]
-        [--draws 6]
-        [--extra-train DATASET] [--components K] [--threads N]
+        [--draws 6] [--extra-train DATASET] [--components K] [--validate] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
 position network adds its residual to) in closed form and prints the test split's image error: the 3D distance
@@ -44,7 +43,9 @@ in the clip name) / all.
   body pixel alike, their predictions averaged with a share of 1/4, 1/2 and 3/4 for the second: whether the
   two err apart (the second keeps the forearms, which an arm raise may need).
 - ``lags``: other sets of history lags (``model.base_history``) than the default's, and none: whether the
-  Gaussian part's view of the past is what limits it (no validation: a large test gain would then be validated).
+  Gaussian part's view of the past is what limits it. With ``--validate`` each set is also validated on the
+  training clips alone: every 2nd frame, one group of clips held out at a time (a procedural kind, the gait seeds
+  by seed modulo 3, the mocap windows), the mean image error over the groups.
 - ``anchors``: each garment pixel follows a per-pixel linear map of more than its own body pixel, the body pixel
   at its left-right mirror too (a hem spans both legs; the mirror's nearest covered pixel), in the same channel
   or in all three channels of both; fitted per pixel and channel by least squares shrunk towards the default
@@ -83,6 +84,7 @@ def main() -> int:
     ap.add_argument("--extra-train", help="a dataset on the same templates whose training clips the extra probe adds")
     ap.add_argument("--components", type=int, help="the base's principal components (default: the CPU config's)")
     ap.add_argument("--part-min", type=float, default=0.1, help="smallest part, as a share of the vertices (parts)")
+    ap.add_argument("--validate", action="store_true", help="lags: also validate each set on held-out training clips")
     ap.add_argument("--threads", type=int)
     a = ap.parse_args()
     if "extra" in a.probes and not a.extra_train:
@@ -239,7 +241,7 @@ def main() -> int:
 
     if "lags" in a.probes:
         try:
-            lag_sets(a.data, g, cfg, tr, mask, mm, pix, row, full)
+            lag_sets(a.data, g, cfg, tr, mask, mm, pix, row, full, a.validate)
         except SkinfreeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -507,8 +509,18 @@ def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: t
 LAG_SETS = ((), (2, 6, 12), (3, 9, 18), (1, 3, 6, 12), (2, 4, 8, 16))
 
 
+def clip_group(clip: str) -> str:
+    """The validation group of a training clip id: ``cmu`` for a mocap window, the gait seeds by seed modulo 3,
+    else the procedural kind."""
+    name = clip.split("__")[-1]
+    if "@" in name:
+        return "cmu"
+    kind, _, seed = name.partition("_")
+    return f"gait{int(seed.split('_')[0]) % 3}" if kind == "gait" and seed[:1].isdigit() else kind
+
+
 def lag_sets(data: str, g: str, cfg, tr: dict, mask: torch.Tensor, mm: float, pix: torch.Tensor, row,
-             full: torch.Tensor) -> None:
+             full: torch.Tensor, validate: bool = False) -> None:
     """The lags probe (see the module docstring)."""
     import copy
 
@@ -517,19 +529,36 @@ def lag_sets(data: str, g: str, cfg, tr: dict, mask: torch.Tensor, mm: float, pi
     union = sorted({lag for s in LAG_SETS for lag in s} | set(cfg.history_lags()))
     trh = stack_frames(data, "train", g, 64, history=tuple(union))
     teh = stack_frames(data, "test", g, 64, history=tuple(union))
-    print(f"\nlags: the Gaussian part's history lags (default {cfg.history_lags()}: {row(full)})")
-    for lags in LAG_SETS:
+    groups = np.array([clip_group(c) for c in trh["clip"]])
+    every2 = np.arange(len(groups)) % 2 == 0
+    if validate and len(set(groups)) < 2:
+        print(f"\nlags: validation needs two groups of training clips, {g!r} has {', '.join(set(groups))} only")
+        validate = False
+
+    def fit_predict(c, cols: list[int], fit: np.ndarray, held: dict, sel: np.ndarray) -> torch.Tensor:
+        f, h = torch.from_numpy(np.nonzero(fit)[0]), torch.from_numpy(np.nonzero(sel)[0])
+        r = RidgeBase.from_config(c).for_modality("pos")
+        r.fit(g, trh["body_pos"][f].float(), trh["target_pos"][f].float(), mask, tr["template_pos"][0].float(),
+              trh["body_pos_history"][f][:, cols].float() if cols else None, tr["loose"], body_weight=tr["body_weight"])
+        b = held["body_pos"][h].float()
+        hist = held["body_pos_history"][h][:, cols].float() if cols else None
+        pred = torch.cat([r([g] * len(s), b[s], None if hist is None else hist[s])
+                          for s in torch.arange(len(b)).split(64)])
+        return image_error(pred, held["target_pos"][h], pix, mm)
+
+    print(f"\nlags: the Gaussian part's history lags (default {cfg.history_lags()}: {row(full)})"
+          + (f"; validation over groups {', '.join(sorted(set(groups)))}" if validate else ""))
+    for lags in ((tuple(cfg.history_lags()),) if validate else ()) + LAG_SETS:
         c = copy.deepcopy(cfg)
         c.base_history = list(lags)
         cols = [union.index(lag) for lag in lags]
-        hist = {k: d["body_pos_history"][:, cols].float() if lags else None for k, d in (("tr", trh), ("te", teh))}
-        r = RidgeBase.from_config(c).for_modality("pos")
-        r.fit(g, trh["body_pos"].float(), trh["target_pos"].float(), mask, tr["template_pos"][0].float(), hist["tr"],
-              tr["loose"], body_weight=tr["body_weight"])
-        b = teh["body_pos"].float()
-        pred = torch.cat([r([g] * len(s), b[s], None if hist["te"] is None else hist["te"][s])
-                          for s in torch.arange(len(b)).split(64)])
-        print(f"  {list(lags) or 'none'}: {row(image_error(pred, teh['target_pos'], pix, mm))}", flush=True)
+        test = fit_predict(c, cols, np.ones(len(groups), bool), teh, np.ones(len(teh["clip"]), bool))
+        line = f"  {list(lags) or 'none'}: {row(test)}"
+        if validate:
+            v = [float(fit_predict(c, cols, every2 & (groups != k), trh, every2 & (groups == k)).mean())
+                 for k in sorted(set(groups))]
+            line += f"; validation {np.mean(v):.2f} (" + " ".join(f"{x:.2f}" for x in v) + ")"
+        print(line, flush=True)
 
 
 def shrunk_anchor(f: torch.Tensor, y: torch.Tensor, prior: torch.Tensor | int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -50,13 +50,22 @@ def test_generalisation_mirror_and_velocity_probes_run_on_tiny_data(tiny_dataset
 
 def test_lags_and_anchors_probes_run_on_tiny_data(tiny_dataset_dir):
     cmd = [sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data", str(tiny_dataset_dir),
-           "--garment", "tshirt", "--probes", "lags", "anchors", "--threads", "1"]
+           "--garment", "tshirt", "--probes", "lags", "anchors", "--validate", "--threads", "1"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     out = p.stdout
     assert "  none:" in out and "[2, 4, 8, 16]:" in out and "all three channels" in out and "the anchor alone" in out
+    assert "validation needs two groups" in out  # the tiny data has one training clip
     figures = [float(v) for v in re.findall(r"all (\d+\.\d+)\)", out)]
     assert len(figures) >= 1 + 5 + 6 and all(0 < v < 1000 for v in figures)
+
+
+def test_clip_groups_keep_a_kind_together_and_split_the_gait_seeds():
+    from bench_generalisation import clip_group
+
+    ids = ["skirt__s0__walk_00", "skirt__s0__walk_01", "skirt__s0__gait_00", "skirt__s0__gait_03",
+           "skirt__s0__gait_04", "skirt__s0__01_01_jumps@4-5.967", "skirt__s0__dance_07_a135"]
+    assert [clip_group(c) for c in ids] == ["walk", "walk", "gait0", "gait0", "gait1", "cmu", "dance"]
 
 
 def test_shrunk_anchor_with_one_feature_is_the_bases_half_gain_and_recovers_a_clean_map():
