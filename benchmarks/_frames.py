@@ -15,9 +15,8 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     the share of each body pixel's skinning on the garment's bones (``model.base_garment_bones``; on the body of
     the garment's first clip of the split, as training takes it), ``loose`` whether the garment hangs free of the
     body (the anchor gain's switch) and ``mm`` the millimetres per image unit; with ``history`` (lags in frames)
-    also ``body_pos_history`` (F, L, V, 3, H, W), the body
-    images those frames before (as ``model.base_history`` takes them). ``encoding``: another dataset's
-    position encoding (default: this one's), returned as ``encoding``.
+    also ``body_pos_history`` (F, L, V, 3, H, W), the body images those frames before (as ``model.base_history``
+    takes them). ``encoding``: another dataset's position encoding (default: this one's), returned as ``encoding``.
 
     Raises:
         SkinfreeError: the split holds no frame of the garment.

@@ -136,8 +136,8 @@ def main() -> int:
         r = RidgeBase.from_config(base_cfg or cfg).for_modality("pos")
         r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"),
               loose, body_weight=tr["body_weight"] if body_weight is None else body_weight)
-        n = len(held["body_pos"])
-        return torch.cat([r([g] * len(s), held["body_pos"][s], held["body_pos_history"][s] if lags else None)
+        n, hist = len(held["body_pos"]), held.get("body_pos_history")
+        return torch.cat([r([g] * len(s), held["body_pos"][s], None if hist is None else hist[s])
                           for s in torch.arange(n).split(64)])
 
     def pixel_error(fit: dict, held: dict) -> torch.Tensor:
@@ -241,7 +241,7 @@ def main() -> int:
 
     if "lags" in a.probes:
         try:
-            lag_sets(a.data, g, cfg, tr, mask, mm, pix, row, full, a.validate)
+            lag_sets(a.data, g, cfg, pix, mm, predict, row, full, a.validate)
         except SkinfreeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -456,6 +456,11 @@ def mirror(train: dict, test: dict, tr: dict, mm: float, pix: torch.Tensor, pred
     print(f"  training frames alone: {row(full)}; with their mirrors too: {row(e)}", flush=True)
 
 
+def channel_index(pixel: torch.Tensor, chan: torch.Tensor | int, hw: int) -> torch.Tensor:
+    """Flat index into V*3*H*W of channel ``chan`` of pixels ``pixel`` (flat into V*H*W, ``hw`` = H*W)."""
+    return (pixel // hw) * 3 * hw + chan * hw + pixel % hw
+
+
 def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: torch.Tensor, predict, row,
              full: torch.Tensor) -> None:
     """The velocity probe (see the module docstring)."""
@@ -477,8 +482,7 @@ def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: t
     gp = torch.nonzero(pix.reshape(-1)).squeeze(1)
 
     def channels(flat: torch.Tensor) -> torch.Tensor:  # (P,) into V*H*W -> (P, 3) into V*3*H*W
-        k, r = flat // (h * w_), flat % (h * w_)
-        return torch.stack([k * 3 * h * w_ + ch * h * w_ + r for ch in range(3)], 1)
+        return torch.stack([channel_index(flat, ch, h * w_) for ch in range(3)], 1)
 
     si, gi = channels(src[gp]), channels(gp)
 
@@ -519,12 +523,10 @@ def clip_group(clip: str) -> str:
     return f"gait{int(seed.split('_')[0]) % 3}" if kind == "gait" and seed[:1].isdigit() else kind
 
 
-def lag_sets(data: str, g: str, cfg, tr: dict, mask: torch.Tensor, mm: float, pix: torch.Tensor, row,
-             full: torch.Tensor, validate: bool = False) -> None:
+def lag_sets(data: str, g: str, cfg, pix: torch.Tensor, mm: float, predict, row, full: torch.Tensor,
+             validate: bool = False) -> None:
     """The lags probe (see the module docstring)."""
     import copy
-
-    from skinfree.model.linear_base import RidgeBase
 
     union = sorted({lag for s in LAG_SETS for lag in s} | set(cfg.history_lags()))
     trh = stack_frames(data, "train", g, 64, history=tuple(union))
@@ -535,16 +537,16 @@ def lag_sets(data: str, g: str, cfg, tr: dict, mask: torch.Tensor, mm: float, pi
         print(f"\nlags: validation needs two groups of training clips, {g!r} has {', '.join(set(groups))} only")
         validate = False
 
+    def frames(d: dict, sel: np.ndarray, cols: list[int]) -> dict:  # the selected frames, lags ``cols`` only
+        i = torch.from_numpy(np.nonzero(sel)[0])
+        out = {k: d[k][i].float() for k in ("body_pos", "target_pos")}
+        if cols:
+            out["body_pos_history"] = d["body_pos_history"][i][:, cols].float()
+        return out
+
     def fit_predict(c, cols: list[int], fit: np.ndarray, held: dict, sel: np.ndarray) -> torch.Tensor:
-        f, h = torch.from_numpy(np.nonzero(fit)[0]), torch.from_numpy(np.nonzero(sel)[0])
-        r = RidgeBase.from_config(c).for_modality("pos")
-        r.fit(g, trh["body_pos"][f].float(), trh["target_pos"][f].float(), mask, tr["template_pos"][0].float(),
-              trh["body_pos_history"][f][:, cols].float() if cols else None, tr["loose"], body_weight=tr["body_weight"])
-        b = held["body_pos"][h].float()
-        hist = held["body_pos_history"][h][:, cols].float() if cols else None
-        pred = torch.cat([r([g] * len(s), b[s], None if hist is None else hist[s])
-                          for s in torch.arange(len(b)).split(64)])
-        return image_error(pred, held["target_pos"][h], pix, mm)
+        h = frames(held, sel, cols)
+        return image_error(predict(frames(trh, fit, cols), h, c), h["target_pos"], pix, mm)
 
     print(f"\nlags: the Gaussian part's history lags (default {cfg.history_lags()}: {row(full)})"
           + (f"; validation over groups {', '.join(sorted(set(groups)))}" if validate else ""))
@@ -591,9 +593,6 @@ def more_anchors(train: dict, test: dict, tr: dict, cfg, mask: torch.Tensor, mm:
         torch.arange(v), torch.arange(3), torch.arange(h), torch.arange(w), indexing="ij"))
     own, mir = src[vv, yy, xx], src[vv, yy, w - 1 - xx]
 
-    def col(s: torch.Tensor, chan: torch.Tensor | int) -> torch.Tensor:  # flat index into V*3*H*W
-        return (s // (h * w)) * 3 * h * w + chan * h * w + s % (h * w)
-
     def gather(d: dict, idx: torch.Tensor) -> torch.Tensor:  # (F, Dy, m)
         return d["body_pos"].double().flatten(1)[:, idx.reshape(-1)].reshape(len(d["body_pos"]), *idx.shape)
 
@@ -605,6 +604,9 @@ def more_anchors(train: dict, test: dict, tr: dict, cfg, mask: torch.Tensor, mm:
     unanchored = copy.deepcopy(cfg)
     unanchored.base_anchor = False
     y = train["target_pos"].double().flatten(1)[:, yi]
+    def col(s: torch.Tensor, chan: torch.Tensor | int) -> torch.Tensor:
+        return channel_index(s, chan, h * w)
+
     layouts = {"own pixel (the default's anchor)": ([col(own, ch)], 0),
                "own and mirrored pixel, same channel": ([col(own, ch), col(mir, ch)], 0),
                "own and mirrored pixel, all three channels": ([col(s, k) for s in (own, mir) for k in range(3)], ch)}
