@@ -12,7 +12,8 @@ in the clip name) / all.
 - ``where``: the error of the base fitted on every training clip, by quarter of the garment's height in the
   images (top to bottom): where a loose garment's error sits.
 - ``curve``: fitted on random subsets of n training clips (mean of ``--draws``): does more of the same help?
-- ``drop``: without the mocap training clips, and without each procedural kind in turn.
+- ``drop``: without the mocap training clips, without the DeepMimic ones (and with each of them alone), and
+  without each procedural kind in turn.
 - ``ceiling``: each test clip predicted from the training clips; from them plus the other test clips; and from
   all of them with itself (every 2nd frame of the added clips; its other frames interpolated): how far the
   clip is from every other one, and how well this base represents it when it has seen it.
@@ -189,6 +190,12 @@ def main() -> int:
         mc = np.array(["@" in c for c in tr["clip"]])
         if mc.any() and not mc.all():
             print(f"  without the {len(set(tr['clip'][mc]))} mocap clips: {row(error(take(tr, ~mc), test))}")
+        dm = np.array(["__humanoid3d_" in c for c in tr["clip"]])
+        if dm.any() and not dm.all():
+            print(f"  without the {len(set(tr['clip'][dm]))} DeepMimic clips: {row(error(take(tr, ~dm), test))}")
+            for c in sorted(set(tr["clip"][dm])):
+                keep = ~dm | (tr["clip"] == c)
+                print(f"    with only {c.split('__')[-1]}: {row(error(take(tr, keep), test))}", flush=True)
         kinds = sorted({c.split("__")[-1].split("_")[0] for c in tr["clip"][~mc]})
         for k in kinds:
             keep = np.array([("@" in c) or c.split("__")[-1].split("_")[0] != k for c in tr["clip"]])

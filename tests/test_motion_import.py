@@ -17,6 +17,7 @@ from skinfree.motion.importer import MotionImportWarning, load_report, save_impo
 from skinfree.motion.retarget import load_joint_map
 
 CLIPS = ["01_01_jumps", "131_01_walk", "131_03_hop"]
+DEEPMIMIC = ["humanoid3d_dance_a", "humanoid3d_dance_b", "humanoid3d_jump", "humanoid3d_run", "humanoid3d_walk"]
 ACK = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
        "The database was created with funding from NSF EIA-0196217.")
 
@@ -41,8 +42,8 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
 
 
 def test_builtin_clips_ship_with_acknowledgement():
-    assert builtin_mocap_names() == CLIPS
-    for n in CLIPS:
+    assert builtin_mocap_names() == CLIPS + DEEPMIMIC
+    for n in CLIPS + DEEPMIMIC:
         assert builtin_mocap_path(n).is_file()
     readme = builtin_mocap_path(CLIPS[0]).parent / "README.md"
     assert ACK in readme.read_text()

@@ -65,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--garment", help="a built-in garment (tshirt, pants, skirt, dress) or a mesh file to import")
     g.add_argument("--train-motion", action="append", metavar="MOTION",
                    help="training motion instead of the preset's (repeatable): walk_03, a built-in mocap window "
-                   "like 01_01_jumps@2-4, or a .bvh / AMASS .npz / motion .npz file (FILE@START-END for a window)")
+                   "like 01_01_jumps@2-4, or a .bvh / AMASS .npz / DeepMimic .txt / motion .npz file "
+                   "(FILE@START-END for a window)")
     g.add_argument("--test-motion", action="append", metavar="MOTION",
                    help="held-out motion instead of the preset's (repeatable; same forms as --train-motion)")
     g.add_argument("--jobs", type=int, default=1, help="clips simulated in parallel processes")

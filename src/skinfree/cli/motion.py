@@ -141,8 +141,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     m = sub.add_parser("motion", help="import motion capture (BVH, AMASS) onto anny; inspect and preview clips")
     msub = m.add_subparsers(dest="motion_command", metavar="SUBCOMMAND", required=True)
 
-    i = msub.add_parser("import", help="retarget a .bvh / AMASS .npz / built-in clip onto anny and save a clip .npz")
-    i.add_argument("file", help=f"a .bvh file, an AMASS .npz or a built-in clip ({names})")
+    i = msub.add_parser("import", help="retarget a .bvh / AMASS .npz / DeepMimic .txt / built-in clip onto anny "
+                        "and save a clip .npz")
+    i.add_argument("file", help=f"a .bvh file, an AMASS .npz, a DeepMimic .txt or a built-in clip ({names})")
     i.add_argument("--out", type=Path, required=True, help="clip file to write (.npz)")
     i.add_argument("--name", help="clip name (default: the file stem)")
     i.add_argument("--bones", action="store_true", help="also print the retarget error per bone")
@@ -150,11 +151,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.set_defaults(func=_cmd_import)
 
     n = msub.add_parser("info", help="frames, fps, duration, source and retarget error of a motion")
-    n.add_argument("clip", help="a clip .npz, a .bvh, an AMASS .npz or a built-in clip name")
+    n.add_argument("clip", help="a clip .npz, a .bvh, an AMASS .npz, a DeepMimic .txt or a built-in clip name")
     n.set_defaults(func=_cmd_info)
 
     p = msub.add_parser("preview", help="PNG (front and side) of the posed body at evenly spaced or chosen frames")
-    p.add_argument("clip", help="a clip .npz (or a .bvh / AMASS .npz / built-in clip, imported on the fly)")
+    p.add_argument("clip", help="a clip .npz (or a .bvh / AMASS .npz / DeepMimic .txt / built-in clip, imported "
+                   "on the fly)")
     p.add_argument("--out", type=Path, required=True, help="folder for CLIP.png (and CLIP.mp4)")
     p.add_argument("--frame", type=int, action="append", help="frame index (repeatable)")
     p.add_argument("--num-frames", type=int, default=5, help="evenly spaced frames when --frame is not given")

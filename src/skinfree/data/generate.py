@@ -76,8 +76,8 @@ def motion_record(spec: str) -> dict:
     """What a preset's motion entry asks for.
 
     ``spec`` is a procedural name (``walk_03``, ``dance_07_a135`` for 1.35x the amplitude), a window of a
-    built-in mocap clip (``131_01_walk@1.0-3.5``, seconds), or a motion file (``.bvh``, AMASS ``.npz``, an
-    imported clip ``.npz``), optionally windowed the same way (``path/to/clip.bvh@2-5``).
+    built-in mocap clip (``131_01_walk@1.0-3.5``, seconds), or a motion file (``.bvh``, AMASS ``.npz``, a
+    DeepMimic ``.txt``, an imported clip ``.npz``), optionally windowed the same way (``path/to/clip.bvh@2-5``).
 
     Returns {"motion": clip-name part, "kind", "seed", "amplitude", "source", "start", "end"}.
     """

@@ -90,11 +90,13 @@ def _preset(name: str) -> Preset:
             "benchmark",
             [GarmentSpec(g, g) for g in ("tshirt", "pants", "skirt", "dress")],
             {"s0": AVERAGE},
-            # 6 procedural kinds x 2 seeds + 12 gaits + 2 windows of CMU 01_01 = 26 training clips per garment;
-            # gait is the one kind that spreads and turns the hips, as real walking does; the held-out mocap
-            # error fell from 3 to 12 gait seeds and is flat from 12 to 17
+            # 6 procedural kinds x 2 seeds + 12 gaits + 2 windows of CMU 01_01 + 5 DeepMimic clips = 31 training
+            # clips per garment; gait is the one kind that spreads and turns the hips, as real walking does; the
+            # held-out mocap error fell from 3 to 12 gait seeds and is flat from 12 to 17; DeepMimic's clips are
+            # real walking, running, jumping and dancing of other people than the test's CMU subject 131
             _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0, 1]) + _motions(("gait",), range(12))
-            + [_window("01_01_jumps", 4.0, n), _window("01_01_jumps", 10.5, n)],  # crouches and jumps
+            + [_window("01_01_jumps", 4.0, n), _window("01_01_jumps", 10.5, n)]  # crouches and jumps
+            + [_window(f"humanoid3d_{c}", 0.0, n) for c in ("walk", "run", "jump", "dance_a", "dance_b")],
             # held out: CMU subject 131 (no training clip comes from it; its walk window ends before the stylised
             # stop at 6 s, whose 85 degree knee lift tore the skirt and dress), a whole kind (jump) and amplitudes
             # 1.35x the seeded ones (training amplitudes span 0.78-1.16x)
@@ -102,8 +104,8 @@ def _preset(name: str) -> Preset:
              "armraise_07_a135"],
             num_frames=n,
             settle_frames=15,
-            description="four garments with ease (t-shirt, pants, skirt, dress), 26 training and 5 held-out clips "
-            "each, 2 of them real CMU motion capture (hours on 2 cores)",
+            description="four garments with ease (t-shirt, pants, skirt, dress), 31 training and 5 held-out clips "
+            "each, 7 and 2 of them real motion capture (hours on 2 cores)",
         )
     if name == "multi":
         dresses = [

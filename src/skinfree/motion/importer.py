@@ -1,4 +1,4 @@
-"""Import real motion capture (BVH, AMASS ``.npz``, or a built-in CMU clip) as an anny :class:`MotionClip`."""
+"""Import real motion capture (BVH, AMASS ``.npz``, DeepMimic, or a built-in clip) as an anny :class:`MotionClip`."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from skinfree.io import load_npz
 from skinfree.motion.amass import is_amass_npz, read_amass
 from skinfree.motion.bvh import bvh_to_source, read_bvh
 from skinfree.motion.clip import MotionClip
+from skinfree.motion.deepmimic import is_deepmimic_file, read_deepmimic
 from skinfree.motion.retarget import (
     JointMap,
     RetargetReport,
@@ -31,30 +32,48 @@ class MotionImportWarning(UserWarning):
     """Something the user should know about an import that still succeeded (e.g. joints that drive nothing)."""
 
 
+# built-in clips: folder -> file suffix (names are file stems, unique across folders)
+_BUILTIN_DIRS = {"cmu": ".bvh", "deepmimic": ".txt"}
+
+
+def _builtin_files() -> dict[str, Path]:
+    out = {}
+    for folder, suffix in _BUILTIN_DIRS.items():
+        d = resources.files(_MOCAP_PACKAGE).joinpath(folder)
+        for p in d.iterdir():
+            if p.name.endswith(suffix):
+                out[p.name[: -len(suffix)]] = Path(str(p))
+    return out
+
+
 def builtin_mocap_names() -> list[str]:
-    """Names (file stems) of the motion-capture clips shipped with the package: 01_01_jumps, 131_01_walk, ..."""
-    d = resources.files(_MOCAP_PACKAGE).joinpath("cmu")
-    return sorted(p.name[:-4] for p in d.iterdir() if p.name.endswith(".bvh"))
+    """Names (file stems) of the motion-capture clips shipped with the package: 01_01_jumps, 131_01_walk,
+    humanoid3d_walk, ... (``skinfree/motion/mocap/cmu`` and ``deepmimic``; their README.md give the sources)."""
+    return sorted(_builtin_files())
 
 
 def builtin_mocap_path(name: str) -> Path:
     """The file of the built-in clip ``name`` (see :func:`builtin_mocap_names`)."""
-    if name not in builtin_mocap_names():
-        raise SkinfreeError(f"unknown built-in mocap clip {name!r} (known: {', '.join(builtin_mocap_names())})")
-    return Path(str(resources.files(_MOCAP_PACKAGE).joinpath("cmu", f"{name}.bvh")))
+    files = _builtin_files()
+    if name not in files:
+        raise SkinfreeError(f"unknown built-in mocap clip {name!r} (known: {', '.join(sorted(files))})")
+    return files[name]
 
 
 def is_mocap_source(spec: str | os.PathLike) -> bool:
-    """Whether ``spec`` names something :func:`import_motion` reads: a .bvh, an AMASS .npz or a built-in name."""
+    """Whether ``spec`` names something :func:`import_motion` reads: a .bvh, an AMASS .npz, a DeepMimic
+    motion file or a built-in name."""
     s = str(spec)
-    return s in builtin_mocap_names() or Path(s).suffix.lower() == ".bvh" or is_amass_npz(s)
+    return (s in builtin_mocap_names() or Path(s).suffix.lower() == ".bvh" or is_amass_npz(s)
+            or is_deepmimic_file(s))
 
 
 def load_source(spec: str | os.PathLike) -> SourceMotion:
-    """Read a BVH file, an AMASS ``.npz`` or a built-in clip name as a :class:`SourceMotion` (our axes)."""
+    """Read a BVH file, an AMASS ``.npz``, a DeepMimic motion file or a built-in clip name as a
+    :class:`SourceMotion` (our axes)."""
     s = str(spec)
     if s in builtin_mocap_names() and not Path(s).exists():
-        return bvh_to_source(read_bvh(builtin_mocap_path(s)))
+        s = str(builtin_mocap_path(s))
     p = Path(s)
     if p.suffix.lower() == ".bvh":
         return bvh_to_source(read_bvh(p))
@@ -64,11 +83,13 @@ def load_source(spec: str | os.PathLike) -> SourceMotion:
         if is_amass_npz(p):
             return read_amass(p)
         raise SkinfreeError(f"{p} is not an AMASS motion (it needs 'poses' (T, 156), 'trans' and 'mocap_framerate')")
+    if p.suffix.lower() in (".txt", ".json") and p.exists():
+        return read_deepmimic(p)
     if not p.exists():
         raise SkinfreeError(
             f"{s!r} is neither a motion file nor a built-in mocap clip (known: {', '.join(builtin_mocap_names())})"
         )
-    raise SkinfreeError(f"{p}: unknown motion format (expected .bvh or an AMASS .npz)")
+    raise SkinfreeError(f"{p}: unknown motion format (expected .bvh, an AMASS .npz or a DeepMimic .txt)")
 
 
 def _body_for(bone_names_or_body):
@@ -81,11 +102,14 @@ def _body_for(bone_names_or_body):
 
 
 def joint_map_for(src: SourceMotion, map_path: str | os.PathLike | None = None) -> JointMap:
-    """The user's map if given, else the built-in map for ``src`` (SMPL for AMASS, by joint names for BVH)."""
+    """The user's map if given, else the built-in map for ``src`` (SMPL for AMASS, DeepMimic's for its files,
+    by joint names for BVH)."""
     if map_path is not None:
         return load_joint_map(map_path)
     if src.format.startswith("amass"):
         return load_joint_map("smpl")
+    if src.format.startswith("deepmimic"):
+        return load_joint_map("deepmimic")
     return choose_builtin_map(src.joint_names, src.source or src.name)
 
 
@@ -104,7 +128,8 @@ def import_motion(
     """Import a motion-capture clip retargeted onto anny.
 
     Args:
-        path: a ``.bvh`` file, an AMASS ``.npz`` or a built-in clip name (:func:`builtin_mocap_names`).
+        path: a ``.bvh`` file, an AMASS ``.npz``, a DeepMimic ``.txt`` or a built-in clip name
+            (:func:`builtin_mocap_names`).
         bone_names_or_body: the anny body, or its bone names (the shared anny body is then used).
         map_path: a YAML joint map (source joint -> anny bone); default: a built-in map picked by joint names.
         fps: output frame rate; the source is resampled (slerp / lerp).
@@ -156,8 +181,8 @@ def resolve_clip(spec: str | os.PathLike, body, **import_kw) -> tuple[MotionClip
         clip.check_bones(list(body.bone_names))
         return clip, load_report(p)
     raise SkinfreeError(
-        f"{str(spec)!r} is not a motion clip .npz, a .bvh, an AMASS .npz or a built-in mocap clip "
-        f"({', '.join(builtin_mocap_names())})"
+        f"{str(spec)!r} is not a motion clip .npz, a .bvh, an AMASS .npz, a DeepMimic .txt or a built-in mocap "
+        f"clip ({', '.join(builtin_mocap_names())})"
     )
 
 
