@@ -46,7 +46,7 @@ in the clip name) / all.
 - ``lags``: other sets of history lags (``model.base_history``) than the default's, and none: whether the
   Gaussian part's view of the past is what limits it. With ``--validate`` each set is also validated on the
   training clips alone: every 2nd frame, one group of clips held out at a time (a procedural kind, the gait seeds
-  by seed modulo 3, the mocap windows), the mean image error over the groups.
+  by seed modulo 3, the CMU windows, the DeepMimic ones), the mean image error over the groups.
 - ``anchors``: each garment pixel follows a per-pixel linear map of more than its own body pixel, the body pixel
   at its left-right mirror too (a hem spans both legs; the mirror's nearest covered pixel), in the same channel
   or in all three channels of both; fitted per pixel and channel by least squares shrunk towards the default
@@ -190,7 +190,7 @@ def main() -> int:
         mc = np.array(["@" in c for c in tr["clip"]])
         if mc.any() and not mc.all():
             print(f"  without the {len(set(tr['clip'][mc]))} mocap clips: {row(error(take(tr, ~mc), test))}")
-        dm = np.array(["__humanoid3d_" in c for c in tr["clip"]])
+        dm = np.array([clip_group(c) == "deepmimic" for c in tr["clip"]])
         if dm.any() and not dm.all():
             print(f"  without the {len(set(tr['clip'][dm]))} DeepMimic clips: {row(error(take(tr, ~dm), test))}")
             for c in sorted(set(tr["clip"][dm])):
@@ -521,11 +521,11 @@ LAG_SETS = ((), (2, 6, 12), (3, 9, 18), (1, 3, 6, 12), (2, 4, 8, 16))
 
 
 def clip_group(clip: str) -> str:
-    """The validation group of a training clip id: ``cmu`` for a mocap window, the gait seeds by seed modulo 3,
-    else the procedural kind."""
+    """The validation group of a training clip id: ``deepmimic`` or ``cmu`` for a mocap window (by its source), the
+    gait seeds by seed modulo 3, else the procedural kind."""
     name = clip.split("__")[-1]
     if "@" in name:
-        return "cmu"
+        return "deepmimic" if name.startswith("humanoid3d_") else "cmu"
     kind, _, seed = name.partition("_")
     return f"gait{int(seed.split('_')[0]) % 3}" if kind == "gait" and seed[:1].isdigit() else kind
 

@@ -64,8 +64,9 @@ def test_clip_groups_keep_a_kind_together_and_split_the_gait_seeds():
     from bench_generalisation import clip_group
 
     ids = ["skirt__s0__walk_00", "skirt__s0__walk_01", "skirt__s0__gait_00", "skirt__s0__gait_03",
-           "skirt__s0__gait_04", "skirt__s0__01_01_jumps@4-5.967", "skirt__s0__dance_07_a135"]
-    assert [clip_group(c) for c in ids] == ["walk", "walk", "gait0", "gait0", "gait1", "cmu", "dance"]
+           "skirt__s0__gait_04", "skirt__s0__01_01_jumps@4-5.967", "skirt__s0__dance_07_a135",
+           "skirt__s0__humanoid3d_walk@0-1.967"]
+    assert [clip_group(c) for c in ids] == ["walk", "walk", "gait0", "gait0", "gait1", "cmu", "dance", "deepmimic"]
 
 
 def test_shrunk_anchor_with_one_feature_is_the_bases_half_gain_and_recovers_a_clean_map():

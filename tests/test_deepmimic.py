@@ -13,7 +13,7 @@ import torch
 from skinfree.errors import SkinfreeError
 from skinfree.motion import builtin_mocap_path, import_motion
 from skinfree.motion.deepmimic import FRAME_WIDTH, MIN_SECONDS, is_deepmimic_file, read_deepmimic
-from skinfree.motion.importer import MotionImportWarning, is_mocap_source, load_source
+from skinfree.motion.importer import MotionImportWarning, is_mocap_source, load_source, motion_info
 from skinfree.motion.retarget import forward_kinematics
 
 WRAP = ["humanoid3d_walk", "humanoid3d_run", "humanoid3d_jump", "humanoid3d_dance_a", "humanoid3d_dance_b"]
@@ -129,8 +129,6 @@ def test_builtin_walk_retargets_and_walks_forward(body):
         assert clip.poses[rep.ramp_frames:, i(f"lowerleg01.{side}"), 0].max() > 0.5
 
 
-def test_motion_info_names_the_format(tmp_path):
-    from skinfree.motion.importer import motion_info
-
+def test_motion_info_names_the_format():
     lines = motion_info("humanoid3d_run")
     assert "format: deepmimic (wrap)" in lines and any("deepmimic" in ln and "map" in ln for ln in lines), lines
