@@ -12,8 +12,9 @@ in the clip name) / all.
 - ``where``: the error of the base fitted on every training clip, by quarter of the garment's height in the
   images (top to bottom): where a loose garment's error sits.
 - ``curve``: fitted on random subsets of n training clips (mean of ``--draws``): does more of the same help?
-- ``drop``: without the mocap training clips, without the DeepMimic ones (and with each of them alone), and
-  without each procedural kind in turn.
+- ``drop``: without the mocap training clips, without the DeepMimic ones (and with each of them alone), without
+  the variant clips (``~mirror``, ``~speed0.8``: all of them, and each variant in turn), and without each
+  procedural kind in turn.
 - ``ceiling``: each test clip predicted from the training clips; from them plus the other test clips; and from
   all of them with itself (every 2nd frame of the added clips; its other frames interpolated): how far the
   clip is from every other one, and how well this base represents it when it has seen it.
@@ -193,9 +194,15 @@ def main() -> int:
         dm = np.array([clip_group(c) == "deepmimic" for c in tr["clip"]])
         if dm.any() and not dm.all():
             print(f"  without the {len(set(tr['clip'][dm]))} DeepMimic clips: {row(error(take(tr, ~dm), test))}")
-            for c in sorted(set(tr["clip"][dm])):
+            for c in sorted(c for c in set(tr["clip"][dm]) if not variant_of(c)):
                 keep = ~dm | (tr["clip"] == c)
                 print(f"    with only {c.split('__')[-1]}: {row(error(take(tr, keep), test))}", flush=True)
+        var = np.array([variant_of(c) for c in tr["clip"]])
+        if (var != "").any():
+            print(f"  without the {len(set(tr['clip'][var != '']))} variant clips: "
+                  f"{row(error(take(tr, var == ''), test))}")
+            for v in sorted(set(var) - {""}):
+                print(f"  without the {v} ones: {row(error(take(tr, var != v), test))}", flush=True)
         kinds = sorted({c.split("__")[-1].split("_")[0] for c in tr["clip"][~mc]})
         for k in kinds:
             keep = np.array([("@" in c) or c.split("__")[-1].split("_")[0] != k for c in tr["clip"]])
@@ -518,6 +525,12 @@ def velocity(train: dict, test: dict, cfg, mask: torch.Tensor, mm: float, pix: t
 
 
 LAG_SETS = ((), (2, 6, 12), (3, 9, 18), (1, 3, 6, 12), (2, 4, 8, 16))
+
+
+def variant_of(clip: str) -> str:
+    """The variant suffixes of a training clip id (``~mirror``, ``~speed0.8``, ``~mirror~speed0.8``), "" for none."""
+    name = clip.split("__")[-1].split("@")[0]
+    return name[name.index("~"):] if "~" in name else ""
 
 
 def clip_group(clip: str) -> str:

@@ -69,6 +69,16 @@ def test_clip_groups_keep_a_kind_together_and_split_the_gait_seeds():
     assert [clip_group(c) for c in ids] == ["walk", "walk", "gait0", "gait0", "gait1", "cmu", "dance", "deepmimic"]
 
 
+def test_variant_clips_keep_their_source_group_and_name_their_variant():
+    from bench_generalisation import clip_group, variant_of
+
+    ids = ["skirt__s0__humanoid3d_walk@0-1.967", "skirt__s0__humanoid3d_walk~mirror@0-1.967",
+           "skirt__s0__humanoid3d_run~mirror~speed0.8@0-1.967", "skirt__s0__131_01_walk~speed0.8@4-6",
+           "skirt__s0__gait_03"]
+    assert [clip_group(c) for c in ids] == ["deepmimic", "deepmimic", "deepmimic", "cmu", "gait0"]
+    assert [variant_of(c) for c in ids] == ["", "~mirror", "~mirror~speed0.8", "~speed0.8", ""]
+
+
 def test_shrunk_anchor_with_one_feature_is_the_bases_half_gain_and_recovers_a_clean_map():
     from bench_generalisation import shrunk_anchor
 

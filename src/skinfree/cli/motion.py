@@ -143,7 +143,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     i = msub.add_parser("import", help="retarget a .bvh / AMASS .npz / DeepMimic .txt / built-in clip onto anny "
                         "and save a clip .npz")
-    i.add_argument("file", help=f"a .bvh file, an AMASS .npz, a DeepMimic .txt or a built-in clip ({names})")
+    i.add_argument("file", help=f"a .bvh file, an AMASS .npz, a DeepMimic .txt or a built-in clip ({names}); "
+                   "append ~mirror for its left/right mirror image, ~speed0.8 to play it at 0.8x speed")
     i.add_argument("--out", type=Path, required=True, help="clip file to write (.npz)")
     i.add_argument("--name", help="clip name (default: the file stem)")
     i.add_argument("--bones", action="store_true", help="also print the retarget error per bone")

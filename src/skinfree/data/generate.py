@@ -28,6 +28,7 @@ from skinfree.io import atomic_save_npz, atomic_write_json, read_json, remove_st
 from skinfree.motion import MotionClip, builtin_mocap_names, builtin_mocap_path, generate_motion, import_motion
 from skinfree.motion.generators import parse_motion_name
 from skinfree.motion.importer import is_mocap_source
+from skinfree.motion.variants import has_variant, split_variant, variant_suffix
 from skinfree.sim.cloth import SimConfig, drape, simulate
 from skinfree.threads import single_thread
 
@@ -78,8 +79,11 @@ def motion_record(spec: str) -> dict:
     ``spec`` is a procedural name (``walk_03``, ``dance_07_a135`` for 1.35x the amplitude), a window of a
     built-in mocap clip (``131_01_walk@1.0-3.5``, seconds), or a motion file (``.bvh``, AMASS ``.npz``, a
     DeepMimic ``.txt``, an imported clip ``.npz``), optionally windowed the same way (``path/to/clip.bvh@2-5``).
+    Motion capture takes variant suffixes before the window: ``humanoid3d_walk~mirror@0-1.967`` (the left/right
+    mirror image), ``~speed0.8`` (played at 0.8x speed; the window counts in the variant's time).
 
-    Returns {"motion": clip-name part, "kind", "seed", "amplitude", "source", "start", "end"}.
+    Returns {"motion": clip-name part, "kind", "seed", "amplitude", "source", "start", "end"}, and "mirror",
+    "speed" for a variant.
     """
     base, at, window = spec.partition("@")
     start = end = None
@@ -91,17 +95,23 @@ def motion_record(spec: str) -> dict:
         if not 0 <= a < b:
             raise SkinfreeError(f"motion {spec!r}: the window needs 0 <= start < end")
         start, end = a, b
-    if base in builtin_mocap_names():
-        name = base if not at else f"{base}@{start:g}-{end:g}"
-        return {"motion": name, "kind": "mocap", "seed": 0, "amplitude": 1.0, "source": base, "start": start,
-                "end": end}
-    p = Path(base)
+    clip, mirror, speed = split_variant(base) if has_variant(base) else (base, False, 1.0)
+    variant = {"mirror": mirror, "speed": speed} if clip != base else {}
+    suffix = variant_suffix(mirror, speed)
+    window_name = "" if not at else f"@{start:g}-{end:g}"
+    if clip in builtin_mocap_names():
+        return {"motion": clip + suffix + window_name, "kind": "mocap", "seed": 0, "amplitude": 1.0,
+                "source": clip, "start": start, "end": end, **variant}
+    p = Path(clip)
     if p.suffix.lower() in (".bvh", ".npz") or p.exists():
         if not p.exists():
             raise SkinfreeError(f"motion file {p} does not exist")
-        name = p.stem if not at else f"{p.stem}@{start:g}-{end:g}"
-        return {"motion": name, "kind": "file", "seed": 0, "amplitude": 1.0, "source": str(p.resolve()),
-                "start": start, "end": end}
+        if variant and not is_mocap_source(p):
+            raise SkinfreeError(f"motion {spec!r}: ~mirror and ~speed apply to motion capture, not to {p.name}")
+        return {"motion": p.stem + suffix + window_name, "kind": "file", "seed": 0, "amplitude": 1.0,
+                "source": str(p.resolve()), "start": start, "end": end, **variant}
+    if variant:
+        raise SkinfreeError(f"motion {spec!r}: ~mirror and ~speed apply to mocap clips and motion files")
     if at:
         raise SkinfreeError(f"motion {spec!r}: only mocap clips and motion files take a window")
     kind, seed, amp = parse_motion_name(spec)
@@ -148,7 +158,8 @@ def _motion_digest(spec: str) -> str:
     rec = motion_record(spec)
     if rec["kind"] != "file":
         return spec
-    return f"{_file_digest(rec['source'])}@{rec['start']}-{rec['end']}"
+    suffix = variant_suffix(rec.get("mirror", False), rec.get("speed", 1.0))
+    return f"{_file_digest(rec['source'])}{suffix}@{rec['start']}-{rec['end']}"
 
 
 def clip_motion(info: dict, body):
@@ -165,7 +176,8 @@ def clip_motion(info: dict, body):
             end = info.get("end")
             if end is None:
                 end = start + (n - 1) / fps - ramp
-            clip, _ = import_motion(src, body, fps=fps, start=start, end=end, ramp_s=ramp, name=info["motion"])
+            clip, _ = import_motion(src, body, fps=fps, start=start, end=end, ramp_s=ramp, name=info["motion"],
+                                    mirror=info.get("mirror", False), speed=info.get("speed", 1.0))
         if clip.num_frames < n:
             raise SkinfreeError(
                 f"motion {info['motion']!r} gives {clip.num_frames} frames at {fps:g} fps, the dataset needs {n} "

@@ -24,6 +24,7 @@ from skinfree.motion.retarget import (
     load_joint_map,
     retarget,
 )
+from skinfree.motion.variants import apply_variant, has_variant, split_variant
 
 _MOCAP_PACKAGE = "skinfree.motion.mocap"
 
@@ -62,16 +63,22 @@ def builtin_mocap_path(name: str) -> Path:
 
 def is_mocap_source(spec: str | os.PathLike) -> bool:
     """Whether ``spec`` names something :func:`import_motion` reads: a .bvh, an AMASS .npz, a DeepMimic
-    motion file or a built-in name."""
+    motion file or a built-in name, optionally with variant suffixes (``~mirror``, ``~speed0.8``)."""
     s = str(spec)
+    if has_variant(s) and not Path(s).exists():
+        s = split_variant(s)[0]
     return (s in builtin_mocap_names() or Path(s).suffix.lower() == ".bvh" or is_amass_npz(s)
             or is_deepmimic_file(s))
 
 
 def load_source(spec: str | os.PathLike) -> SourceMotion:
     """Read a BVH file, an AMASS ``.npz``, a DeepMimic motion file or a built-in clip name as a
-    :class:`SourceMotion` (our axes)."""
+    :class:`SourceMotion` (our axes). A name or path may end in variant suffixes: ``~mirror`` (left/right
+    mirror image), ``~speed0.8`` (played at 0.8x speed); see :mod:`skinfree.motion.variants`."""
     s = str(spec)
+    if has_variant(s) and not Path(s).exists():
+        base, mirror, speed = split_variant(s)
+        return apply_variant(load_source(base), mirror=mirror, speed=speed)
     if s in builtin_mocap_names() and not Path(s).exists():
         s = str(builtin_mocap_path(s))
     p = Path(s)
@@ -124,6 +131,8 @@ def import_motion(
     ramp_s: float = 0.5,
     arm_clearance: float = 0.02,
     name: str | None = None,
+    mirror: bool = False,
+    speed: float = 1.0,
 ) -> tuple[MotionClip, RetargetReport]:
     """Import a motion-capture clip retargeted onto anny.
 
@@ -136,7 +145,9 @@ def import_motion(
         start, end: window of the source clip in seconds (default: all of it).
         ramp_s: seconds of smooth blend from anny's rest pose prepended before the window (frame 0 is exactly
             the rest pose), so cloth can settle; 0 for none.
-        name: clip name (default: the file stem).
+        name: clip name (default: the file stem, with any variant suffix).
+        mirror, speed: take the clip's left/right mirror image and/or play it ``speed`` times as fast (as the
+            ``~mirror`` / ``~speed<f>`` suffixes do); ``start`` and ``end`` count in the variant's time.
 
     Returns:
         (clip, report): poses (T, 104, 3) axis-angle radians (anny ``local-ref``), root translation (T, 3)
@@ -147,6 +158,8 @@ def import_motion(
     """
     body = _body_for(bone_names_or_body)
     src = load_source(path)
+    if mirror or speed != 1.0:
+        src = apply_variant(src, mirror=mirror, speed=speed)
     jm = joint_map_for(src, map_path)
     clip, report = retarget(src, body, jm, fps=fps, start=start, end=end, ramp_s=ramp_s, name=name,
                              arm_clearance=arm_clearance)
