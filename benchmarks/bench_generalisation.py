@@ -529,8 +529,9 @@ LAG_SETS = ((), (2, 6, 12), (3, 9, 18), (1, 3, 6, 12), (2, 4, 8, 16))
 
 def variant_of(clip: str) -> str:
     """The variant suffixes of a training clip id (``~mirror``, ``~speed0.8``, ``~mirror~speed0.8``), "" for none."""
-    name = clip.split("__")[-1].split("@")[0]
-    return name[name.index("~"):] if "~" in name else ""
+    from skinfree.motion.variants import split_variant, variant_suffix
+
+    return variant_suffix(*split_variant(clip.split("__")[-1].split("@")[0])[1:])
 
 
 def clip_group(clip: str) -> str:

@@ -114,6 +114,14 @@ def test_variant_reads_only_the_last_path_component(tmp_path):
     assert split_variant("/data/~user/walk.bvh~mirror~speed1.25") == ("/data/~user/walk.bvh", True, 1.25)
     assert split_variant("humanoid3d_run") == ("humanoid3d_run", False, 1.0)
     assert is_mocap_source("humanoid3d_run~speed0.8") and not is_mocap_source("walk_00~mirror")
+    named = tmp_path / "take~2.bvh"  # a file that exists as named carries no variant
+    named.write_text("")
+    assert split_variant(named) == (str(named), False, 1.0)
+
+
+def test_variant_given_as_suffix_and_keyword_is_refused(body):
+    with pytest.raises(SkinfreeError, match="not both"):
+        import_motion("humanoid3d_walk~mirror", body, mirror=True)
 
 
 def test_preset_records_and_digests_tell_variants_apart(tmp_path):

@@ -28,7 +28,7 @@ from skinfree.io import atomic_save_npz, atomic_write_json, read_json, remove_st
 from skinfree.motion import MotionClip, builtin_mocap_names, builtin_mocap_path, generate_motion, import_motion
 from skinfree.motion.generators import parse_motion_name
 from skinfree.motion.importer import is_mocap_source
-from skinfree.motion.variants import has_variant, split_variant, variant_suffix
+from skinfree.motion.variants import split_variant, variant_suffix
 from skinfree.sim.cloth import SimConfig, drape, simulate
 from skinfree.threads import single_thread
 
@@ -95,7 +95,7 @@ def motion_record(spec: str) -> dict:
         if not 0 <= a < b:
             raise SkinfreeError(f"motion {spec!r}: the window needs 0 <= start < end")
         start, end = a, b
-    clip, mirror, speed = split_variant(base) if has_variant(base) else (base, False, 1.0)
+    clip, mirror, speed = split_variant(base)
     variant = {"mirror": mirror, "speed": speed} if clip != base else {}
     suffix = variant_suffix(mirror, speed)
     window_name = "" if not at else f"@{start:g}-{end:g}"

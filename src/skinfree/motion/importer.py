@@ -24,7 +24,7 @@ from skinfree.motion.retarget import (
     load_joint_map,
     retarget,
 )
-from skinfree.motion.variants import apply_variant, has_variant, split_variant
+from skinfree.motion.variants import apply_variant, split_variant
 
 _MOCAP_PACKAGE = "skinfree.motion.mocap"
 
@@ -64,9 +64,7 @@ def builtin_mocap_path(name: str) -> Path:
 def is_mocap_source(spec: str | os.PathLike) -> bool:
     """Whether ``spec`` names something :func:`import_motion` reads: a .bvh, an AMASS .npz, a DeepMimic
     motion file or a built-in name, optionally with variant suffixes (``~mirror``, ``~speed0.8``)."""
-    s = str(spec)
-    if has_variant(s) and not Path(s).exists():
-        s = split_variant(s)[0]
+    s = split_variant(spec)[0]
     return (s in builtin_mocap_names() or Path(s).suffix.lower() == ".bvh" or is_amass_npz(s)
             or is_deepmimic_file(s))
 
@@ -76,8 +74,8 @@ def load_source(spec: str | os.PathLike) -> SourceMotion:
     :class:`SourceMotion` (our axes). A name or path may end in variant suffixes: ``~mirror`` (left/right
     mirror image), ``~speed0.8`` (played at 0.8x speed); see :mod:`skinfree.motion.variants`."""
     s = str(spec)
-    if has_variant(s) and not Path(s).exists():
-        base, mirror, speed = split_variant(s)
+    base, mirror, speed = split_variant(s)
+    if base != s:
         return apply_variant(load_source(base), mirror=mirror, speed=speed)
     if s in builtin_mocap_names() and not Path(s).exists():
         s = str(builtin_mocap_path(s))
@@ -157,6 +155,8 @@ def import_motion(
         in ``report.warnings``.
     """
     body = _body_for(bone_names_or_body)
+    if (mirror or speed != 1.0) and split_variant(path)[0] != str(path):
+        raise SkinfreeError(f"{path}: give the variant as a suffix or as mirror/speed, not both")
     src = load_source(path)
     if mirror or speed != 1.0:
         src = apply_variant(src, mirror=mirror, speed=speed)

@@ -10,8 +10,10 @@ Variants are named by suffixes on a clip name, as the presets and ``motion impor
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -81,26 +83,27 @@ def mirror_source(src: SourceMotion) -> SourceMotion:
     return replace(src, local_rotations=rot, local_translations=trans, offsets=offsets, tips=tips)
 
 
+def _check_speed(factor: float, what: str) -> float:
+    lo, hi = _SPEED_RANGE
+    if not (np.isfinite(factor) and lo <= factor <= hi):
+        raise SkinfreeError(f"{what}: a speed factor lies in [{lo:g}, {hi:g}], got {factor:g}")
+    return float(factor)
+
+
 def speed_source(src: SourceMotion, factor: float) -> SourceMotion:
     """``src`` played ``factor`` times as fast (0.5: half speed, twice as long). Poses are unchanged; the root
     covers the same path in ``1 / factor`` of the time."""
-    lo, hi = _SPEED_RANGE
-    if not (np.isfinite(factor) and lo <= factor <= hi):
-        raise SkinfreeError(f"a speed factor lies in [{lo:g}, {hi:g}], got {factor}")
-    return replace(src, fps=src.fps * float(factor))
+    return replace(src, fps=src.fps * _check_speed(factor, f"motion {src.name!r}"))
 
 
-def has_variant(spec: str) -> bool:
-    """Whether ``spec``'s last path component carries a variant suffix (``~mirror``, ``~speed0.8``)."""
-    return "~" in str(spec).replace("\\", "/").rsplit("/", 1)[-1]
-
-
-def split_variant(spec: str) -> tuple[str, bool, float]:
+def split_variant(spec: str | os.PathLike) -> tuple[str, bool, float]:
     """``(clip, mirror, speed)`` of a clip name or path with variant suffixes (``name~mirror~speed0.8``); only
-    the last path component is read for them."""
+    the last path component is read for them, and a file that exists as named is a clip as captured."""
     s = str(spec)
     cut = max(s.rfind("/"), s.rfind("\\")) + 1
     name, *mods = s[cut:].split("~")
+    if not mods or Path(s).exists():
+        return s, False, 1.0
     base = s[:cut] + name
     mirror, speed = False, 1.0
     seen = set()
@@ -112,10 +115,7 @@ def split_variant(spec: str) -> tuple[str, bool, float]:
         if m == "mirror":
             mirror = True
         elif re.fullmatch(r"speed[0-9]*\.?[0-9]+", m):
-            speed = float(m[len("speed"):])
-            if not _SPEED_RANGE[0] <= speed <= _SPEED_RANGE[1]:
-                raise SkinfreeError(f"motion {spec!r}: a speed factor lies in [{_SPEED_RANGE[0]:g}, "
-                                    f"{_SPEED_RANGE[1]:g}]")
+            speed = _check_speed(float(m[len("speed"):]), f"motion {spec!r}")
         else:
             raise SkinfreeError(f"motion {spec!r}: unknown variant {m!r} (known: ~mirror, ~speed<factor>)")
     if not name:
