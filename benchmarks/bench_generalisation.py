@@ -1,7 +1,7 @@
 """How far the test motions lie from the training ones, measured with the CPU default's position base.
 
     .venv/bin/python benchmarks/bench_generalisation.py --data data/bench --garment dress
-        [--probes where curve drop ceiling arx root mirror velocity parts blend lags anchors coverage extra]
+        [--probes where curve drop ceiling arx root mirror velocity parts blend lags anchors sides coverage extra]
         [--draws 6] [--extra-train DATASET] [--components K] [--validate] [--threads N]
 
 Every probe fits the base of ``cpu_model_config()`` (anchored kernel ridge with motion history, the one the
@@ -53,6 +53,9 @@ in the clip name) / all.
   or in all three channels of both; fitted per pixel and channel by least squares shrunk towards the default
   anchor (own pixel, factor 1) with damping 1 times each feature's variance, which for the own pixel alone is
   the default's anchor gain of 0.5 (printed first as a check); the kernel base, unanchored, fits what remains.
+- ``sides``: one more Gaussian per body side beside the whole body's (``model.base_side_kernel`` 0.5, 1 and 2,
+  32 components per side), so that a frame whose legs each lie near some training frame's, in a combination no
+  training frame has, is near training; per clip.
 - ``coverage``: for each test clip, how far its body images lie from the nearest training frame's (RMS over the
   body pixels, mm; the images the networks and the base see, so a freedom they do not show counts for nothing),
   which training clip holds most of those neighbours, and the image error of predicting each frame by its
@@ -66,6 +69,7 @@ in the clip name) / all.
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 
 import numpy as np
@@ -74,7 +78,7 @@ import torch
 from _frames import stack_frames
 
 PROBES = ("where", "curve", "drop", "ceiling", "arx", "root", "mirror", "velocity", "parts", "blend", "lags",
-          "anchors", "coverage", "extra")
+          "anchors", "sides", "coverage", "extra")
 
 
 def main() -> int:
@@ -137,7 +141,8 @@ def main() -> int:
         on the fit frames, its body pixels weighed by ``body_weight`` (V, 1, H, W) (default: the garment's bones)."""
         r = RidgeBase.from_config(base_cfg or cfg).for_modality("pos")
         r.fit(g, fit["body_pos"], fit["target_pos"], mask, tr["template_pos"][0].float(), fit.get("body_pos_history"),
-              loose, body_weight=tr["body_weight"] if body_weight is None else body_weight)
+              loose, body_weight=tr["body_weight"] if body_weight is None else body_weight,
+              side_weight=tr["side_weight"] if r.uses_sides() else None)
         n, hist = len(held["body_pos"]), held.get("body_pos_history")
         return torch.cat([r([g] * len(s), held["body_pos"][s], None if hist is None else hist[s])
                           for s in torch.arange(n).split(64)])
@@ -262,6 +267,21 @@ def main() -> int:
 
     if "anchors" in a.probes:
         more_anchors(train, test, tr, cfg, mask, mm, pix, predict, row, full)
+
+    if "sides" in a.probes:
+        print("\nsides: one more Gaussian per body side (model.base_side_kernel, 32 components per side)")
+        clips_te = sorted(set(te["clip"]))
+
+        def per_clip(e: torch.Tensor) -> str:
+            return ", ".join(f"{c.split('__')[-1]} {float(e[torch.from_numpy(te['clip'] == c)].mean()):.2f}"
+                             for c in clips_te)
+
+        print(f"  weight 0 (the default): {row(full)}; {per_clip(full)}", flush=True)
+        for beta in (0.5, 1.0, 2.0):
+            c = copy.deepcopy(cfg)
+            c.base_side_kernel, c.base_side_components = beta, 32
+            e = image_error(predict(train, test, base_cfg=c), test["target_pos"], pix, mm)
+            print(f"  weight {beta:g}: {row(e)}; {per_clip(e)}", flush=True)
 
     xtr = xte = None
     if a.extra_train and {"coverage", "extra"} & set(a.probes):

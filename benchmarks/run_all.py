@@ -21,6 +21,7 @@ NEEDS_DEMO = {
     "bench_linear_bases.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],
     "bench_predict_vs_sim.py": ["--data", str(DEMO / "data"), "--run", str(DEMO / "run"), "--garment", "tshirt"],
     "bench_sim_repeatability.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],
+    "bench_sim_still.py": ["--data", str(DEMO / "data"), "--frames", "12", "--set", "air_damping=10"],
 }
 
 

@@ -50,14 +50,15 @@ def test_generalisation_mirror_and_velocity_probes_run_on_tiny_data(tiny_dataset
 
 def test_lags_and_anchors_probes_run_on_tiny_data(tiny_dataset_dir):
     cmd = [sys.executable, str(REPO / "benchmarks" / "bench_generalisation.py"), "--data", str(tiny_dataset_dir),
-           "--garment", "tshirt", "--probes", "lags", "anchors", "--validate", "--threads", "1"]
+           "--garment", "tshirt", "--probes", "lags", "anchors", "sides", "--validate", "--threads", "1"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     out = p.stdout
     assert "  none:" in out and "[2, 4, 8, 16]:" in out and "all three channels" in out and "the anchor alone" in out
     assert "validation needs two groups" in out  # the tiny data has one training clip
+    assert "weight 0 (the default):" in out and "  weight 2:" in out
     figures = [float(v) for v in re.findall(r"all (\d+\.\d+)\)", out)]
-    assert len(figures) >= 1 + 5 + 6 and all(0 < v < 1000 for v in figures)
+    assert len(figures) >= 1 + 5 + 6 + 4 and all(0 < v < 1000 for v in figures)
 
 
 def test_clip_groups_keep_a_kind_together_and_split_the_gait_seeds():
@@ -110,3 +111,25 @@ def test_part_labels_merge_small_groups_into_their_neighbours():
     lab = part_labels(w, verts, 0.2)
     assert lab.tolist() == [0] * 9 + [1] * 11  # the stray joins its neighbours; labels run 0..P-1
     assert part_labels(w, verts, 0.6).tolist() == [0] * 20  # the smaller of the two joins the larger
+
+
+def test_still_body_and_settle_shift_benches_run_on_tiny_data(tiny_dataset_dir):
+    """``bench_sim_still.py`` (the cloth on a motionless body, one run per ``--set``) and
+    ``bench_sim_repeatability.py --settle-shift`` run, print their figures and refuse bad settings in one line."""
+    still = [sys.executable, str(REPO / "benchmarks" / "bench_sim_still.py"), "--data", str(tiny_dataset_dir),
+             "--frames", "6", "--threads", "1"]
+    p = subprocess.run(still + ["--set", "air_damping=30"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    runs = re.findall(r"^(.*): \d+ s; motion on the still body: (\d+\.\d+) mm RMS", p.stdout, re.M)
+    assert [r[0] for r in runs] == ["the dataset's settings", "air_damping=30"]
+    assert "0.00 mm from the stored clip's" in p.stdout or "frame 0" in p.stdout
+    bad = subprocess.run(still + ["--set", "no_such_field=1"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "expected KEY=VALUE" in bad.stderr and "Traceback" not in bad.stderr
+    shift = [sys.executable, str(REPO / "benchmarks" / "bench_sim_repeatability.py"), "--data",
+             str(tiny_dataset_dir), "--max-clips", "1", "--settle-shift", "1", "2"]
+    p = subprocess.run(shift, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert len(re.findall(r"more settling frames: RMSE to the stored clip mm \d+\.\d+", p.stdout)) == 2
+    assert "the 3 runs' RMS distance from their mean" in p.stdout
+    bad = subprocess.run(shift[:-2] + ["0"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--settle-shift" in bad.stderr

@@ -233,3 +233,17 @@ def test_a_walking_body_carries_its_garment(body):
     world = simulate(tpl, bv, body.faces.numpy(), 30.0, SimConfig(settle_frames=2, substeps=5, carry_horizontal=False))
     rms = np.sqrt((np.linalg.norm(world.vertices - res.vertices, axis=-1) ** 2).mean(1))
     assert rms.max() < 0.015
+
+
+def test_air_damping_slows_the_cloth_and_bad_values_are_refused(tiny_dataset, body):
+    """``SimConfig.air_damping``: the cloth's velocity decays at that rate, so a shirt dropped from its template
+    onto a motionless body moves less in the same frames; a negative rate is refused."""
+    tpl = tiny_dataset.template("tshirt")
+    rest = body.rest_vertices().numpy()[None].repeat(4, 0)
+    steps = {}
+    for air in (0.0, 30.0):
+        res = simulate(tpl, rest, body.faces.numpy(), 30.0, SimConfig(settle_frames=0, substeps=2, air_damping=air))
+        steps[air] = float(np.linalg.norm(res.vertices[-1] - tpl.vertices, axis=1).mean())
+    assert steps[0.0] > 0 and steps[30.0] < 0.8 * steps[0.0]
+    with pytest.raises(SimulationFailed, match="air_damping"):
+        simulate(tpl, rest, body.faces.numpy(), 30.0, SimConfig(settle_frames=0, substeps=2, air_damping=-1))

@@ -120,6 +120,14 @@ class ModelConfig:
             the bones that carry the garment (nearest-body-vertex skinning), so body parts the garment does not
             follow (a dress's forearms and hands) do not steer it (beyond the paper; with ``base: template``,
             which has no components, it does nothing).
+        base_side_kernel: weight of one more Gaussian per body side (left, right; bones named ``.L`` / ``.R``)
+            beside the Gaussian on the whole body, each on ``base_side_components`` components of that side's
+            pixels (within the garment's bones with ``base_garment_bones``), relative to the whole body's
+            Gaussian. The kernel is then additive over the sides, so a frame whose legs each lie near some
+            training frame's, in a combination no training frame has, is not far from training (beyond the
+            paper; 0: off). On the benchmark's skirt it helps the procedural test clips and costs the motion
+            capture more (README, session 23), so it is off.
+        base_side_components: principal components per side for ``base_side_kernel``.
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -139,6 +147,8 @@ class ModelConfig:
     base_history: list[int] = field(default_factory=list)
     base_history_linear: float = 0.0
     base_garment_bones: bool = False
+    base_side_kernel: float = 0.0
+    base_side_components: int = 32
 
     def history_lags(self) -> list[int]:
         """The lags the position base looks back by: ``base_history`` where the kernel is on, else none."""
@@ -178,6 +188,8 @@ class ModelConfig:
             raise SkinfreeError(f"model.base_history must list distinct lags >= 1 frame, got {self.base_history}")
         if not self.base_history_linear >= 0:
             raise SkinfreeError(f"model.base_history_linear must be >= 0, got {self.base_history_linear}")
+        if not self.base_side_kernel >= 0 or self.base_side_components < 1:
+            raise SkinfreeError("model.base_side_kernel must be >= 0 and model.base_side_components >= 1")
         if self.base_kernel > 0 and self.base != "ridge":
             raise SkinfreeError("model.base_kernel needs model.base=ridge (with model.base=template set "
                                 "model.base_kernel=0 too)")

@@ -63,6 +63,13 @@ training frame by body image differs most in the forearms and wrists (45-51 degr
 Benchmark dress, test image error in mm, procedural / mocap: 29.22 / 42.89 -> 28.29 / 40.86; RMSE through the
 networks and fusion: 46.84 -> 45.20 (the README's section "The forearms steer the base", with its validation on
 held-out groups of training clips; the ablation ``no_garment_bones`` since it became the CPU default).
+
+With ``side_kernel`` b (``model.base_side_kernel``) the Gaussian part adds, times b, one Gaussian per body side
+(left and right bones), each on ``side_components`` components of that side's pixels: an additive kernel, so a
+frame whose legs each lie near some training frame's is near training even where no training frame has the two
+together. Benchmark skirt, test image error in mm, procedural / mocap, b = 0 -> 0.5 -> 1 -> 2: 16.17 / 27.89 ->
+15.94 / 28.15 -> 15.89 / 28.54 -> 15.87 / 29.19 (``benchmarks/bench_generalisation.py --probes sides``): the
+hem answers to both legs together, and the motion capture gets worse, so it is off.
 """
 
 from __future__ import annotations
@@ -79,7 +86,7 @@ if TYPE_CHECKING:
 
 _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
            "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out", "kernel_lags",
-           "linear_lag_weight")
+           "linear_lag_weight", "side_basis", "side_points", "side_scale", "side_beta")
 # the dual solve is (T x T): past this many training frames an even subset of them is used
 KERNEL_MAX_FRAMES = 4096
 
@@ -152,8 +159,14 @@ class RidgeBase(nn.Module):
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
                  kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0,
                  history: Iterable[int] = (), anchor_gain: float = 0.0, gain_loose_only: bool = False,
-                 garment_bones: bool = False, linear_history: float = 0.0) -> None:
+                 garment_bones: bool = False, linear_history: float = 0.0, side_kernel: float = 0.0,
+                 side_components: int = 32) -> None:
         super().__init__()
+        if not side_kernel >= 0 or side_components < 1:
+            raise SkinfreeError(f"the side kernels' weight must be >= 0 and their components >= 1, got {side_kernel} "
+                                f"and {side_components}")
+        self.side_kernel = float(side_kernel)
+        self.side_components = int(side_components)
         if not linear_history >= 0:
             raise SkinfreeError(f"the linear part's history weight must be >= 0, got {linear_history}")
         self.linear_history = float(linear_history)
@@ -176,7 +189,8 @@ class RidgeBase(nn.Module):
         """An unfitted base with the ``model.base_*`` settings of ``cfg``."""
         return cls(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill, cfg.base_kernel,
                    cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history, cfg.base_anchor_gain,
-                   cfg.base_anchor_gain_loose_only, cfg.base_garment_bones, cfg.base_history_linear)
+                   cfg.base_anchor_gain_loose_only, cfg.base_garment_bones, cfg.base_history_linear,
+                   cfg.base_side_kernel, cfg.base_side_components)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -204,9 +218,15 @@ class RidgeBase(nn.Module):
         only); returns self."""
         self.anchor = self.anchor and anchors(modality)
         self.garment_bones = self.garment_bones and modality == "pos"
+        if modality != "pos":
+            self.side_kernel = 0.0
         if not takes_history(modality):
             self.history = ()
         return self
+
+    def uses_sides(self) -> bool:
+        """Whether :meth:`fit` takes ``side_weight``: the Gaussian part adds one kernel per body side."""
+        return self.side_kernel > 0 and self.kernel > 0
 
     def uses_history(self) -> bool:
         """Whether :meth:`fit` and :meth:`forward` take the body images of earlier frames."""
@@ -215,7 +235,8 @@ class RidgeBase(nn.Module):
     @torch.no_grad()
     def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
             template: torch.Tensor | None = None, history: torch.Tensor | None = None,
-            loose: bool = False, body_weight: torch.Tensor | None = None) -> dict[str, float]:
+            loose: bool = False, body_weight: torch.Tensor | None = None,
+            side_weight: torch.Tensor | None = None) -> dict[str, float]:
         """Fit one garment.
 
         Args:
@@ -231,6 +252,8 @@ class RidgeBase(nn.Module):
             body_weight: (V, 1, H, W) in [0, 1], how much each body pixel counts in the components (None: all
                 alike); with ``garment_bones`` the share of its skinning on the bones that carry the garment
                 (:meth:`~skinfree.render.image_dataset.RenderCache.garment_bone_weight`), which it then needs.
+            side_weight: with :meth:`uses_sides`, (S, V, 1, H, W) in [0, 1], each body pixel's share on each of S
+                sides (left and right: :meth:`~skinfree.render.image_dataset.RenderCache.side_bone_weight`).
 
         Returns:
             ``frames``, ``components`` and ``train_mae`` (mean |ridge - target| over the garment pixels, image units).
@@ -245,6 +268,11 @@ class RidgeBase(nn.Module):
         if body_weight is not None and tuple(body_weight.shape) != (body.shape[1], 1, *body.shape[3:]):
             raise SkinfreeError(f"the body pixel weight of {garment!r} must be {(body.shape[1], 1, *body.shape[3:])}, "
                                 f"got {tuple(body_weight.shape)}")
+        if self.uses_sides() and (side_weight is None or side_weight.dim() != 5
+                                  or tuple(side_weight.shape[1:]) != (body.shape[1], 1, *body.shape[3:])):
+            raise SkinfreeError(f"the ridge base of {garment!r} adds a kernel per body side (model.base_side_kernel) "
+                                f"and needs their weight images (S, {body.shape[1]}, 1, {body.shape[3]}, "
+                                f"{body.shape[4]}), got {None if side_weight is None else tuple(side_weight.shape)}")
         if self.kernel > 0 and t > KERNEL_MAX_FRAMES:
             keep = torch.linspace(0, t - 1, KERNEL_MAX_FRAMES).round().long()
             body, target, t = body[keep], target[keep], KERNEL_MAX_FRAMES
@@ -302,6 +330,12 @@ class RidgeBase(nn.Module):
             scale = torch.tensor(1.0 / (self.kernel_width * med), dtype=z.dtype)
             c = self.kernel * float((z * z).sum(1).mean())  # relative to the current frame's linear kernel
             rbf = _rbf(zk, zk, scale)
+            if self.uses_sides():
+                hc = [] if history is None else [history[:, j].reshape(t, -1)[:, xi].double() - mx
+                                                 for j in range(history.shape[1])]
+                sides = self._fit_sides(x - mx, hc, side_weight, xi, body.shape[2])
+                values.update(sides)
+                rbf = rbf + self._side_kernel(x - mx, hc, sides)
             alpha = torch.linalg.solve(lin + c * rbf + reg * torch.eye(t, dtype=z.dtype), y - my)
             w = zl.T @ alpha  # the linear part in the primal
             gauss = c * alpha
@@ -333,6 +367,38 @@ class RidgeBase(nn.Module):
             self.register_buffer(self._key(garment, name), v.to(self.device_of()))
         train_mae = float((fitted - (y - my)).abs().mean())
         return {"frames": t, "components": k, "train_mae": train_mae}
+
+    def _fit_sides(self, xc: torch.Tensor, hc: list[torch.Tensor], side_weight: torch.Tensor, xi: torch.Tensor,
+                   chans: int) -> dict[str, torch.Tensor]:
+        """``side_basis`` (S, Dx, ks), ``side_points`` (S, T, ks (1 + L)) and ``side_scale`` (S,) of the side
+        kernels, from the centred body images ``xc`` (T, Dx), the centred earlier ones ``hc`` (L of (T, Dx)) and
+        the sides' pixel weights ``side_weight`` (S, V, 1, H, W); ``xi`` (Dx,) the covered body pixels."""
+        bases, points, scales = [], [], []
+        k = max(1, min(self.side_components, xc.shape[0] - 1, xc.shape[1]))
+        for sw in side_weight:
+            pw = sw.expand(-1, chans, -1, -1).reshape(-1)[xi].double().clamp(0, 1)
+            _, _, vt = torch.linalg.svd(xc * pw, full_matrices=False)
+            basis = vt[:k].T * pw[:, None]
+            zk = kernel_features(xc @ basis, [h @ basis for h in hc])
+            d2 = torch.cdist(zk, zk).square()
+            med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
+            bases.append(basis)
+            points.append(zk)
+            scales.append(1.0 / (self.kernel_width * med))
+        return {"side_basis": torch.stack(bases).float(), "side_points": torch.stack(points).float(),
+                "side_scale": torch.tensor(scales, dtype=torch.float32),
+                "side_beta": torch.tensor(self.side_kernel, dtype=torch.float32)}
+
+    @staticmethod
+    def _side_kernel(xc: torch.Tensor, hc: list[torch.Tensor], p: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(B, T) ``side_beta`` times the sum of the side kernels of centred body images ``xc`` (B, Dx) with the
+        centred earlier images ``hc`` (L of (B, Dx)) against the training frames."""
+        out = 0
+        for s in range(p["side_basis"].shape[0]):
+            basis = p["side_basis"][s].to(xc.dtype)
+            zk = kernel_features(xc @ basis, [h @ basis for h in hc])
+            out = out + _rbf(zk, p["side_points"][s], p["side_scale"][s])
+        return p["side_beta"].to(xc.dtype) * out
 
     def _check_history(self, garment: str, history: torch.Tensor | None, body: torch.Tensor,
                        lags: tuple[int, ...] | None = None) -> torch.Tensor | None:
@@ -386,7 +452,13 @@ class RidgeBase(nn.Module):
             lw = float(p["linear_lag_weight"]) if "linear_lag_weight" in p else 0.0
             y = linear_features(z, lagged, lw) @ p["weight"] + p["mean_y"]
             if "kernel_alpha" in p:
-                g_out = _rbf(kernel_features(z, lagged), p["kernel_points"], p["kernel_scale"]) @ p["kernel_alpha"]
+                km = _rbf(kernel_features(z, lagged), p["kernel_points"], p["kernel_scale"])
+                if "side_basis" in p:
+                    hc = [] if not lagged else [
+                        h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]
+                        for j in range(len(lagged))]
+                    km = km + self._side_kernel(x - p["mean_x"], hc, p)
+                g_out = km @ p["kernel_alpha"]
                 y = y + (g_out @ p["kernel_out"] if "kernel_out" in p else g_out)
             if "anchor_mask" in p:
                 src = p.get("anchor_index", p["y_index"])

@@ -264,6 +264,38 @@ class RenderCache:
                 self._mem[key] = self.body_renderer(template, shape)(share)[0].clamp(0, 1)
         return self._mem[key]
 
+    def side_bone_weight(self, template: str, body_shape: np.ndarray | None, garment_only: bool = True) -> torch.Tensor:
+        """(2, V, 1, H, W) per body-image pixel, the share of its skinning on the left and on the right bones
+        (:func:`~skinfree.body.skinning.bone_side`); with ``garment_only`` only those of them that carry the
+        garment (see :meth:`garment_bone_weight`). Zero outside the body."""
+        from skinfree.body.skinning import bone_side, garment_bones, nearest_skinning_weights
+
+        shape = self.body.default_shape() if body_shape is None else np.asarray(body_shape, np.float32)
+        key = ("sbw", template, _shape_key(shape), bool(garment_only))
+        if key not in self._mem:
+            body, t = self.body, self.dataset.template(template)
+            names = list(getattr(body, "bone_names", None) or [])
+            if not names:
+                raise SkinfreeError("the body model names no bones, so its left and right sides are unknown")
+            keep = np.ones(len(names), bool)
+            if garment_only:
+                w = nearest_skinning_weights(self.template_vertices(template), self.rest_body(t.body_shape),
+                                             body.skinning_weights)
+                keep[:] = False
+                keep[garment_bones(w, getattr(body, "bone_parents", None))] = True
+            side = np.array([bone_side(n) for n in names])
+            if not ((side == 0).any() and (side == 1).any()):
+                raise SkinfreeError("the body model's bone names tell no left and right side apart "
+                                    "(model.base_side_kernel needs them)")
+            out = []
+            for s in (0, 1):
+                bones = torch.from_numpy(np.nonzero(keep & (side == s))[0])
+                share = body.skinning_weights[:, bones].sum(1, keepdim=True).float()
+                with torch.no_grad():
+                    out.append(self.body_renderer(template, shape)(share)[0].clamp(0, 1))
+            self._mem[key] = torch.stack(out)
+        return self._mem[key]
+
     def template_images(self, template: str) -> dict[str, torch.Tensor]:
         """``template_pos``, ``template_nrm`` (V, 3, H, W) and ``mask`` (V, 1, H, W) of the rest garment."""
         key = ("timg", template)
@@ -533,6 +565,12 @@ class FrameImageDataset(ClipFrames):
         here (a garment's clips may differ in shape)."""
         info = next(i for i in map(self.cache.clip_info, self.clip_ids) if i["template"] == template)
         return self.cache.garment_bone_weight(template, np.asarray(info["body_shape"], np.float32))
+
+    def side_bone_weight(self, template: str, garment_only: bool = True) -> torch.Tensor:
+        """(2, V, 1, H, W) :meth:`RenderCache.side_bone_weight` of ``template`` on the body raster of its first clip
+        here."""
+        info = next(i for i in map(self.cache.clip_info, self.clip_ids) if i["template"] == template)
+        return self.cache.side_bone_weight(template, np.asarray(info["body_shape"], np.float32), garment_only)
 
     def frame(self, clip_id: str, k: int) -> dict:
         item = self.cache.frame_images(clip_id, k)

@@ -38,6 +38,8 @@ class SimConfig:
     edge_ke: float | None = None
     edge_kd: float = 1e-6
     particle_radius: float = 0.004
+    # the cloth's velocity relative to the body's carried frame decays at this rate, 1/s (air drag); 0: none
+    air_damping: float = 0.0
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
     contact_mu: float | None = None
@@ -197,6 +199,9 @@ def simulate(
 
     frame_dt = 1.0 / fps
     sub_dt = frame_dt / cfg.substeps
+    if not cfg.air_damping >= 0:
+        raise SimulationFailed(f"{name}: air_damping must be >= 0 per second, got {cfg.air_damping}")
+    decay = float(np.exp(-cfg.air_damping * sub_dt))
     rest_body = body_vertices[0]
     pin_rig = _PinRig(rest_body, template.pin_body_vertices, template.vertices[pins]) if len(pins) else None
 
@@ -228,13 +233,14 @@ def simulate(
             wmesh.points.assign(pts)
             wmesh.velocities.assign(body_vel)
             wmesh.refit()
-            if pin_rig is not None:
+            if pin_rig is not None or decay < 1:
                 q = state0.particle_q.numpy()
-                qd = state0.particle_qd.numpy()
-                target = pin_rig.targets(pts)
-                qd[pins] = (target - q[pins]) / sub_dt
-                q[pins] = target
-                state0.particle_q.assign(q)
+                qd = state0.particle_qd.numpy() * decay
+                if pin_rig is not None:
+                    target = pin_rig.targets(pts)
+                    qd[pins] = (target - q[pins]) / sub_dt
+                    q[pins] = target
+                    state0.particle_q.assign(q)
                 state0.particle_qd.assign(qd)
             state0.clear_forces()
             pipeline.collide(state0, contacts)

@@ -152,7 +152,8 @@ ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_an
                                  "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0,
                                  "render.fov_deg": FOV_DEG, "render.margin": MARGIN, "model.base_history": [],
                                  "model.base_anchor_gain": 0.0, "model.base_anchor_gain_loose_only": False,
-                                 "model.base_garment_bones": False, "model.base_history_linear": 0.0}
+                                 "model.base_garment_bones": False, "model.base_history_linear": 0.0,
+                                 "model.base_side_kernel": 0.0, "model.base_side_components": 32}
 # Added keys that change nothing while another setting is off: left out of identities then, whatever their value
 # (a linear ridge is the same model whichever kernel rank the config carries).
 INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),
@@ -162,7 +163,8 @@ INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model
                                                "model.base_kernel_rank": ("model.base_kernel", 0.0),
                                                "model.base_history": ("model.base_kernel", 0.0),
                                                "model.base_garment_bones": ("model.base", "template"),
-                                               "model.base_history_linear": ("model.base_history", [])}
+                                               "model.base_history_linear": ("model.base_history", []),
+                                               "model.base_side_components": ("model.base_side_kernel", 0.0)}
 # (base_history also does nothing under base: template, which refuses a kernel anyway)
 
 

@@ -254,15 +254,19 @@ def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = F
                                     f"earlier frames); this dataset's items have none (set model.base_history=[] "
                                     f"to use the current frame only)")
             hist = torch.stack([items[i][hkey] for i in idx]).float()
-        weight = None
-        if net.ridge.garment_bones:  # type: ignore[union-attr]
+        weight = sides = None
+        if net.ridge.garment_bones or net.ridge.uses_sides():  # type: ignore[union-attr]
             fds = _frame_dataset(ds)
             if fds is None:
-                raise SkinfreeError("model.base_garment_bones needs a rendered dataset (its body raster and "
-                                    "skinning); set model.base_garment_bones=false")
-            weight = fds.garment_bone_weight(g)  # type: ignore[attr-defined]
+                raise SkinfreeError("model.base_garment_bones and base_side_kernel need a rendered dataset (its "
+                                    "body raster and skinning); set them to false / 0")
+            if net.ridge.garment_bones:  # type: ignore[union-attr]
+                weight = fds.garment_bone_weight(g)  # type: ignore[attr-defined]
+            if net.ridge.uses_sides():  # type: ignore[union-attr]
+                sides = fds.side_bone_weight(g, net.ridge.garment_bones)  # type: ignore[attr-defined,union-attr]
         out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
-                               items[idx[0]][f"template_{modality}"].float(), hist, loose.get(g, False), weight)
+                               items[idx[0]][f"template_{modality}"].float(), hist, loose.get(g, False), weight,
+                               sides)
         if not quiet:
             log.info("%s: ridge base for %s from %d frames, %d components, train masked L1 %.5f", modality, g,
                      out[g]["frames"], out[g]["components"], out[g]["train_mae"])
