@@ -14,7 +14,6 @@ frame 0 lies from the stored clip's frame 0 (0 for the dataset's own settings: t
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 
@@ -34,6 +33,7 @@ def main() -> int:
     a = ap.parse_args()
 
     from skinfree.body import get_body
+    from skinfree.config import apply_overrides, config_from_dict
     from skinfree.data.dataset import GarmentDataset
     from skinfree.data.generate import clip_motion, collision_faces
     from skinfree.errors import SimulationFailed, SkinfreeError
@@ -41,17 +41,12 @@ def main() -> int:
     from skinfree.threads import set_threads
 
     set_threads(a.threads)
-    fields = {f.name: f for f in dataclasses.fields(SimConfig)}
-    runs: list[tuple[str, dict]] = [("the dataset's settings", {})]
     try:
         if a.frames < 6:
             raise SkinfreeError(f"--frames must be at least 6, got {a.frames}")
-        for spec in a.set:
-            key, sep, value = spec.partition("=")
-            if not sep or key not in fields:
-                raise SkinfreeError(f"--set {spec!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
-            runs.append((spec, {key: _parse(value)}))
         ds = GarmentDataset(a.data)
+        runs = [(label, config_from_dict(SimConfig, apply_overrides(dict(ds.manifest["sim"]), over)))
+                for label, over in [("the dataset's settings", [])] + [(spec, [spec]) for spec in a.set]]
         if a.clip is None:
             a.clip = next((c for c in sorted(ds.planned_clips) if ds.clip_path(c).exists()), None)
             if a.clip is None:
@@ -70,14 +65,13 @@ def main() -> int:
     tpl = ds.template(info["template"])
     stored0 = np.load(ds.clip_path(a.clip))["garment_vertices"][0].astype(np.float64)
     late = slice(a.frames // 3, None)
-    for label, over in runs:
+    for label, cfg in runs:
         try:
-            cfg = SimConfig(**{**ds.manifest["sim"], **over})
             t0 = time.perf_counter()
             res = simulate(tpl, still, body.faces.numpy(), motion.fps, cfg, name=a.clip,
                            root_translation=np.zeros((a.frames, 3), np.float32),
                            collision_faces=collision_faces(body, cfg))
-        except (SimulationFailed, TypeError, ValueError) as e:
+        except SimulationFailed as e:
             print(f"{label}: failed ({e})", flush=True)
             continue
         g = res.vertices.astype(np.float64)
@@ -89,21 +83,6 @@ def main() -> int:
               f"its mean shape (max {dev.max():.2f}), {step.mean():.2f} mm per frame; frame 0 {start:.2f} mm from "
               f"the stored clip's", flush=True)
     return 0
-
-
-def _parse(value: str):
-    low = value.lower()
-    if low in ("none", "null"):
-        return None
-    if low in ("true", "false"):
-        return low == "true"
-    try:
-        return int(value)
-    except ValueError:
-        try:
-            return float(value)
-        except ValueError:
-            return value
 
 
 if __name__ == "__main__":

@@ -124,7 +124,7 @@ def test_still_body_and_settle_shift_benches_run_on_tiny_data(tiny_dataset_dir):
     assert [r[0] for r in runs] == ["the dataset's settings", "air_damping=30"]
     assert "0.00 mm from the stored clip's" in p.stdout or "frame 0" in p.stdout
     bad = subprocess.run(still + ["--set", "no_such_field=1"], capture_output=True, text=True, timeout=600)
-    assert bad.returncode == 2 and "expected KEY=VALUE" in bad.stderr and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and "unknown config key 'no_such_field'" in bad.stderr and "Traceback" not in bad.stderr
     shift = [sys.executable, str(REPO / "benchmarks" / "bench_sim_repeatability.py"), "--data",
              str(tiny_dataset_dir), "--max-clips", "1", "--settle-shift", "1", "2"]
     p = subprocess.run(shift, capture_output=True, text=True, timeout=600)

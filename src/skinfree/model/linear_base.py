@@ -320,8 +320,10 @@ class RidgeBase(nn.Module):
         reg = self.lam * float((z * z).sum(0).mean()) + 1e-12
         values = {"x_index": xi, "y_index": yi, "mean_x": mx.float(), "basis": basis.float(), "mean_y": my.float()}
         if self.kernel > 0:
-            lagged = [] if history is None else [
-                (history[:, j].reshape(t, -1)[:, xi].double() - mx) @ basis for j in range(history.shape[1])]
+            # centred earlier body images, (T, Dx) per lag
+            hc = [] if history is None else [history[:, j].reshape(t, -1)[:, xi].double() - mx
+                                             for j in range(history.shape[1])]
+            lagged = [h @ basis for h in hc]
             zl = linear_features(z, lagged, self.linear_history)
             lin = zl @ zl.T
             zk = kernel_features(z, lagged)
@@ -331,11 +333,10 @@ class RidgeBase(nn.Module):
             c = self.kernel * float((z * z).sum(1).mean())  # relative to the current frame's linear kernel
             rbf = _rbf(zk, zk, scale)
             if self.uses_sides():
-                hc = [] if history is None else [history[:, j].reshape(t, -1)[:, xi].double() - mx
-                                                 for j in range(history.shape[1])]
-                sides = self._fit_sides(x - mx, hc, side_weight, xi, body.shape[2])
+                sides, side_rbf = self._fit_sides(x - mx, hc, side_weight, xi, body.shape[2])
                 values.update(sides)
-                rbf = rbf + self._side_kernel(x - mx, hc, sides)
+                rbf = rbf + side_rbf
+            del hc
             alpha = torch.linalg.solve(lin + c * rbf + reg * torch.eye(t, dtype=z.dtype), y - my)
             w = zl.T @ alpha  # the linear part in the primal
             gauss = c * alpha
@@ -369,11 +370,12 @@ class RidgeBase(nn.Module):
         return {"frames": t, "components": k, "train_mae": train_mae}
 
     def _fit_sides(self, xc: torch.Tensor, hc: list[torch.Tensor], side_weight: torch.Tensor, xi: torch.Tensor,
-                   chans: int) -> dict[str, torch.Tensor]:
-        """``side_basis`` (S, Dx, ks), ``side_points`` (S, T, ks (1 + L)) and ``side_scale`` (S,) of the side
-        kernels, from the centred body images ``xc`` (T, Dx), the centred earlier ones ``hc`` (L of (T, Dx)) and
-        the sides' pixel weights ``side_weight`` (S, V, 1, H, W); ``xi`` (Dx,) the covered body pixels."""
-        bases, points, scales = [], [], []
+                   chans: int) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """``side_basis`` (S, Dx, ks), ``side_points`` (S, T, ks (1 + L)), ``side_scale`` (S,) and ``side_beta`` ()
+        of the side kernels, from the centred body images ``xc`` (T, Dx), the centred earlier ones ``hc`` (L of
+        (T, Dx)) and the sides' pixel weights ``side_weight`` (S, V, 1, H, W), ``xi`` (Dx,) the covered body pixels;
+        and (T, T) the training frames' side kernel, ``side_beta`` times the sum over the sides."""
+        bases, points, scales, gram = [], [], [], 0
         k = max(1, min(self.side_components, xc.shape[0] - 1, xc.shape[1]))
         for sw in side_weight:
             pw = sw.expand(-1, chans, -1, -1).reshape(-1)[xi].double().clamp(0, 1)
@@ -382,12 +384,15 @@ class RidgeBase(nn.Module):
             zk = kernel_features(xc @ basis, [h @ basis for h in hc])
             d2 = torch.cdist(zk, zk).square()
             med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
+            scale = torch.tensor(1.0 / (self.kernel_width * med), dtype=zk.dtype)
+            gram = gram + _rbf(zk, zk, scale)
             bases.append(basis)
             points.append(zk)
-            scales.append(1.0 / (self.kernel_width * med))
-        return {"side_basis": torch.stack(bases).float(), "side_points": torch.stack(points).float(),
-                "side_scale": torch.tensor(scales, dtype=torch.float32),
-                "side_beta": torch.tensor(self.side_kernel, dtype=torch.float32)}
+            scales.append(scale)
+        values = {"side_basis": torch.stack(bases).float(), "side_points": torch.stack(points).float(),
+                  "side_scale": torch.stack(scales).float(),
+                  "side_beta": torch.tensor(self.side_kernel, dtype=torch.float32)}
+        return values, self.side_kernel * gram
 
     @staticmethod
     def _side_kernel(xc: torch.Tensor, hc: list[torch.Tensor], p: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -443,20 +448,18 @@ class RidgeBase(nn.Module):
             rows_in = flat_in[idx]
             x = rows_in[:, p["x_index"]].to(p["basis"].dtype)
             z = (x - p["mean_x"]) @ p["basis"]
-            lagged = []
+            hc = []  # centred earlier body images, (B, Dx) per lag
             if "kernel_alpha" in p and self.lags(g):
                 lags = self.lags(g)
                 h = self._check_history(g, history, body, lags)[idx]
-                lagged = [(h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]) @ p["basis"]
-                          for j in range(len(lags))]
+                hc = [h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]
+                      for j in range(len(lags))]
+            lagged = [hj @ p["basis"] for hj in hc]
             lw = float(p["linear_lag_weight"]) if "linear_lag_weight" in p else 0.0
             y = linear_features(z, lagged, lw) @ p["weight"] + p["mean_y"]
             if "kernel_alpha" in p:
                 km = _rbf(kernel_features(z, lagged), p["kernel_points"], p["kernel_scale"])
                 if "side_basis" in p:
-                    hc = [] if not lagged else [
-                        h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]
-                        for j in range(len(lagged))]
                     km = km + self._side_kernel(x - p["mean_x"], hc, p)
                 g_out = km @ p["kernel_alpha"]
                 y = y + (g_out @ p["kernel_out"] if "kernel_out" in p else g_out)

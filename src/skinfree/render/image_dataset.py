@@ -250,50 +250,44 @@ class RenderCache:
         """(V, 1, H, W) per body-image pixel, the share of its skinning on the bones that carry the garment
         (nearest-body-vertex skinning of the template, :func:`~skinfree.body.skinning.garment_bones`): 1 on the
         torso under a dress, 0 on the forearms and hands beside it, 0 outside the body."""
-        from skinfree.body.skinning import garment_bones, nearest_skinning_weights
-
         shape = self.body.default_shape() if body_shape is None else np.asarray(body_shape, np.float32)
         key = ("gbw", template, _shape_key(shape))
         if key not in self._mem:
-            body, t = self.body, self.dataset.template(template)
-            w = nearest_skinning_weights(self.template_vertices(template), self.rest_body(t.body_shape),
-                                         body.skinning_weights)
-            bones = torch.from_numpy(garment_bones(w, getattr(body, "bone_parents", None)))
-            share = body.skinning_weights[:, bones].sum(1, keepdim=True).float()
-            with torch.no_grad():
-                self._mem[key] = self.body_renderer(template, shape)(share)[0].clamp(0, 1)
+            self._mem[key] = self._bone_share(template, shape, self._garment_bones(template))
         return self._mem[key]
+
+    def _garment_bones(self, template: str) -> np.ndarray:
+        """(K,) the bones that carry the garment, by its nearest-body-vertex skinning."""
+        from skinfree.body.skinning import garment_bones, nearest_skinning_weights
+
+        body, t = self.body, self.dataset.template(template)
+        w = nearest_skinning_weights(self.template_vertices(template), self.rest_body(t.body_shape),
+                                     body.skinning_weights)
+        return garment_bones(w, getattr(body, "bone_parents", None))
+
+    def _bone_share(self, template: str, shape: np.ndarray, bones: np.ndarray) -> torch.Tensor:
+        """(V, 1, H, W) each body-image pixel's share of skinning on ``bones``, clamped to [0, 1]."""
+        share = self.body.skinning_weights[:, torch.from_numpy(np.asarray(bones))].sum(1, keepdim=True).float()
+        with torch.no_grad():
+            return self.body_renderer(template, shape)(share)[0].clamp(0, 1)
 
     def side_bone_weight(self, template: str, body_shape: np.ndarray | None, garment_only: bool = True) -> torch.Tensor:
         """(2, V, 1, H, W) per body-image pixel, the share of its skinning on the left and on the right bones
         (:func:`~skinfree.body.skinning.bone_side`); with ``garment_only`` only those of them that carry the
         garment (see :meth:`garment_bone_weight`). Zero outside the body."""
-        from skinfree.body.skinning import bone_side, garment_bones, nearest_skinning_weights
+        from skinfree.body.skinning import bone_side
 
         shape = self.body.default_shape() if body_shape is None else np.asarray(body_shape, np.float32)
         key = ("sbw", template, _shape_key(shape), bool(garment_only))
         if key not in self._mem:
-            body, t = self.body, self.dataset.template(template)
-            names = list(getattr(body, "bone_names", None) or [])
-            if not names:
-                raise SkinfreeError("the body model names no bones, so its left and right sides are unknown")
-            keep = np.ones(len(names), bool)
-            if garment_only:
-                w = nearest_skinning_weights(self.template_vertices(template), self.rest_body(t.body_shape),
-                                             body.skinning_weights)
-                keep[:] = False
-                keep[garment_bones(w, getattr(body, "bone_parents", None))] = True
-            side = np.array([bone_side(n) for n in names])
+            side = np.array([bone_side(n) for n in getattr(self.body, "bone_names", None) or []])
             if not ((side == 0).any() and (side == 1).any()):
                 raise SkinfreeError("the body model's bone names tell no left and right side apart "
                                     "(model.base_side_kernel needs them)")
-            out = []
-            for s in (0, 1):
-                bones = torch.from_numpy(np.nonzero(keep & (side == s))[0])
-                share = body.skinning_weights[:, bones].sum(1, keepdim=True).float()
-                with torch.no_grad():
-                    out.append(self.body_renderer(template, shape)(share)[0].clamp(0, 1))
-            self._mem[key] = torch.stack(out)
+            keep = np.zeros(len(side), bool)
+            keep[self._garment_bones(template) if garment_only else slice(None)] = True
+            self._mem[key] = torch.stack([self._bone_share(template, shape, np.nonzero(keep & (side == s))[0])
+                                          for s in (0, 1)])
         return self._mem[key]
 
     def template_images(self, template: str) -> dict[str, torch.Tensor]:
