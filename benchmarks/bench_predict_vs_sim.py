@@ -152,8 +152,9 @@ def main() -> int:
     # per-frame cost); the warm-up compiles or loads the kernels
     bo = body.forward(poses, trans, shape)
     bv, bf = bo.vertices.numpy(), body.faces.numpy()
-    cfg = SimConfig(**ds.manifest["sim"])
-    simulate(tpl, bv[:2], bf, motion.fps, SimConfig(**{**ds.manifest["sim"], "settle_frames": 0}))
+    own = ds.sim_settings(a.garment)
+    cfg = SimConfig(**own)
+    simulate(tpl, bv[:2], bf, motion.fps, SimConfig(**{**own, "settle_frames": 0}))
     t0 = time.perf_counter()
     try:
         simulate(tpl, bv, bf, motion.fps, cfg, root_translation=motion.root_translation[: a.frames],

@@ -67,10 +67,10 @@ def main() -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     body = get_body(ds.manifest["body"])
-    cfg = SimConfig(**ds.manifest["sim"])
     first_shape = next(iter(ds.manifest["body_shapes"]))
     for cid in a.clips:
         info = ds.planned_clips[cid]
+        cfg = SimConfig(**ds.sim_settings(info["template"]))
         shape = ds.body_shape(info["shape_id"])
         motion = clip_motion(info, body)
         posed = body.forward(torch.from_numpy(motion.poses), torch.from_numpy(motion.root_translation), shape)

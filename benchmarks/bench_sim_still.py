@@ -4,11 +4,12 @@
         [--frames 45] [--set air_damping=10 --set iterations=10 ...] [--threads 2]
 
 The clip's body is held at its first frame for ``--frames`` frames and its garment simulated from the dataset's
-template with the dataset's settings (each ``--set KEY=VALUE`` overrides one :class:`SimConfig` field; one run
-per ``--set`` plus one with none). A cloth on a still body should come to rest. Printed per run: the RMS distance
-in mm of the last two thirds of the frames from their mean shape (what no method that sees only the body can
-predict on such frames: the best prediction is that mean), the mean step between frames in mm, and how far
-frame 0 lies from the stored clip's frame 0 (0 for the dataset's own settings: the run repeats the clip's start).
+template with the settings its clips had, the garment's own included (each ``--set KEY=VALUE`` overrides one
+:class:`SimConfig` field; one run per ``--set`` plus one with none). A cloth on a still body should come to rest.
+Printed per run: the RMS distance in mm of the last two thirds of the frames from their mean shape (what no method
+that sees only the body can predict on such frames: the best prediction is that mean), the mean step between
+frames in mm, and how far frame 0 lies from the stored clip's frame 0 (0 for the dataset's own settings: the run
+repeats the clip's start).
 """
 
 from __future__ import annotations
@@ -45,14 +46,15 @@ def main() -> int:
         if a.frames < 6:
             raise SkinfreeError(f"--frames must be at least 6, got {a.frames}")
         ds = GarmentDataset(a.data)
-        runs = [(label, config_from_dict(SimConfig, apply_overrides(dict(ds.manifest["sim"]), over)))
-                for label, over in [("the dataset's settings", [])] + [(spec, [spec]) for spec in a.set]]
         if a.clip is None:
             a.clip = next((c for c in sorted(ds.planned_clips) if ds.clip_path(c).exists()), None)
             if a.clip is None:
                 raise SkinfreeError(f"no finished clip in {a.data}")
         if a.clip not in ds.planned_clips or not ds.clip_path(a.clip).exists():
             raise SkinfreeError(f"no finished clip {a.clip!r} in {a.data}")
+        own = ds.sim_settings(ds.planned_clips[a.clip]["template"])
+        runs = [(label, config_from_dict(SimConfig, apply_overrides(dict(own), over)))
+                for label, over in [("the dataset's settings", [])] + [(spec, [spec]) for spec in a.set]]
     except SkinfreeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

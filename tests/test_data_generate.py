@@ -74,6 +74,41 @@ def test_simulation_failure_is_detected_and_never_written(tiny_dataset, tmp_path
     assert json.loads((root / "clips" / f"{cid}.failed.json").read_text())["clip"] == cid
 
 
+
+def test_a_garments_own_sim_settings_reach_its_clips(tiny_dataset, tmp_path):
+    import shutil
+
+    from skinfree.data.generate import Plan, garment_spec_from_arg
+    from skinfree.data.presets import get_preset
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset.root, root, ignore=shutil.ignore_patterns("clips", "render_cache"))
+    m = json.loads((root / "manifest.json").read_text())
+    m["sim_templates"] = {"tshirt": {"max_stretch": 1.0001}}
+    (root / "manifest.json").write_text(json.dumps(m))
+    (root / "clips").mkdir()
+    ds = GarmentDataset(root)
+    assert ds.sim_settings("tshirt")["max_stretch"] == 1.0001 and m["sim"]["max_stretch"] > 2
+    r = simulate_clip(str(root), sorted(m["clips"])[0])
+    assert r["status"] == "failed" and "exploded" in r["error"]
+    from skinfree.data.info import format_dataset_summary
+
+    text = format_dataset_summary({"root": str(root), "preset": "tiny", "templates": m["templates"], "clips": [],
+                                   "body_shapes": m["body_shapes"], "sim_templates": m["sim_templates"]})
+    assert "template tshirt:" in text and "max_stretch=1.0001" in text
+    # `--garment skirt` keeps the preset's own settings for it, and they are part of the plan
+    bench = get_preset("benchmark")
+    assert garment_spec_from_arg("skirt", bench).sim == {"air_damping": 10.0}
+    assert garment_spec_from_arg("tshirt", bench).sim == {}
+    p = get_preset("tiny")
+    before = Plan(p).digest()
+    p.garments[0].sim = {"air_damping": 1.0}
+    assert Plan(p).digest() != before
+    p.garments[0].sim = {"air_drag": 1.0}
+    with pytest.raises(SkinfreeError, match="unknown simulation settings.*air_drag"):
+        generate(p, tmp_path / "bad", progress=False)
+
+
 MICRO = (
     "from skinfree.data.generate import generate\n"
     "from skinfree.data.presets import GarmentSpec, Preset\n"

@@ -119,6 +119,12 @@ class GarmentDataset:
     def _templates(self) -> dict[str, GarmentTemplate]:
         return {n: GarmentTemplate.load(template_path(self.root, n)) for n in self.manifest["templates"]}
 
+    def sim_settings(self, template: str) -> dict:
+        """The :class:`~skinfree.sim.cloth.SimConfig` fields the clips of ``template`` were simulated with: the
+        dataset's settings and that garment's own overrides (``manifest["sim_templates"]``)."""
+        own = self.manifest.get("sim_templates", {}).get(template, {})
+        return {**self.manifest["sim"], **own}
+
     def body_shape(self, shape_id: str) -> np.ndarray:
         return np.asarray(self.manifest["body_shapes"][shape_id], dtype=np.float32)
 

@@ -8,7 +8,7 @@ import multiprocessing as mp
 import os
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from importlib import metadata
 from pathlib import Path
 
@@ -56,10 +56,12 @@ def parse_shard(spec: str | None) -> tuple[int, int]:
     return i, n
 
 
-def garment_spec_from_arg(arg: str) -> GarmentSpec:
-    """``--garment`` value: a built-in name or a mesh file path."""
+def garment_spec_from_arg(arg: str, preset: Preset | None = None) -> GarmentSpec:
+    """``--garment`` value: a built-in name or a mesh file path; a built-in keeps the simulation settings
+    ``preset`` gives that garment."""
     if arg in builtin_names():
-        return GarmentSpec(arg, arg)
+        own = next((g.sim for g in preset.garments if g.name == arg), {}) if preset is not None else {}
+        return GarmentSpec(arg, arg, sim=dict(own))
     p = Path(arg)
     if p.suffix.lower() in MESH_SUFFIXES or p.exists():
         return GarmentSpec(p.stem, "file", path=str(p.resolve()))
@@ -147,6 +149,8 @@ class Plan:
     def digest(self) -> str:
         d = self.preset.to_dict()
         for g in d["garments"]:
+            if not g["sim"]:
+                del g["sim"]  # datasets made before garments had their own settings keep their digest
             if g["path"]:
                 g["path"] = _file_digest(g["path"])  # content, not location, defines the dataset
         for key in ("train_motions", "test_motions"):
@@ -246,6 +250,7 @@ def write_manifest(plan: Plan, out: Path, templates: dict[str, dict]) -> dict:
         return old
     clips = plan.clips()
     p = plan.preset
+    own = {g.name: dict(g.sim) for g in p.garments if g.sim}
     manifest = {
         "format": DATASET_FORMAT,
         "version": DATASET_VERSION,
@@ -260,6 +265,7 @@ def write_manifest(plan: Plan, out: Path, templates: dict[str, dict]) -> dict:
             "test": sorted(c for c, i in clips.items() if i["split"] == "test"),
         },
         "sim": SimConfig(settle_frames=p.settle_frames, substeps=p.substeps).to_dict(),
+        **({"sim_templates": own} if own else {}),
         "versions": _versions(),
         "seeds": {c: i["seed"] for c, i in clips.items()},
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -284,7 +290,7 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
     tpl = ds.template(info["template"])
     if info["shape_id"] != next(iter(ds.manifest["body_shapes"])):
         tpl = refit_template(tpl, body, shape)
-    cfg = SimConfig(**ds.manifest["sim"])
+    cfg = SimConfig(**ds.sim_settings(info["template"]))
     try:
         res = simulate(tpl, bo.vertices.numpy(), body.faces.numpy(), motion.fps, cfg, on_frame=on_frame, name=cid,
                        root_translation=motion.root_translation, collision_faces=collision_faces(body, cfg))
@@ -346,13 +352,18 @@ def generate(
 
     p = get_preset(preset) if isinstance(preset, str) else preset
     if garment is not None:
-        p.garments = [garment_spec_from_arg(garment)]
+        p.garments = [garment_spec_from_arg(garment, p)]
     if train_motions:
         p.train_motions = list(train_motions)
     if test_motions:
         p.test_motions = list(test_motions)
     for m in p.train_motions + p.test_motions:
         motion_record(m)  # a bad motion name fails here, before any work
+    known = {f.name for f in fields(SimConfig)}
+    for g in p.garments:
+        if set(g.sim) - known:
+            raise SkinfreeError(f"garment {g.name!r}: unknown simulation settings {sorted(set(g.sim) - known)} "
+                                f"(known: {', '.join(sorted(known))})")
     if jobs < 1:
         raise SkinfreeError(f"--jobs must be at least 1, got {jobs}")
     si, sn = parse_shard(shard)

@@ -31,7 +31,8 @@ def summarize(root: str | os.PathLike) -> dict:
             row["status"] = "failed"
         rows.append(row)
     return {"root": str(ds.root), "preset": ds.manifest["preset"]["name"], "templates": ds.manifest["templates"],
-            "body_shapes": ds.manifest["body_shapes"], "clips": rows, "realism": _realism(ds)}
+            "body_shapes": ds.manifest["body_shapes"], "sim_templates": ds.manifest.get("sim_templates", {}),
+            "clips": rows, "realism": _realism(ds)}
 
 
 def _realism(ds: GarmentDataset) -> dict:
@@ -77,7 +78,8 @@ def format_dataset_summary(s: dict) -> str:
     lines = [f"dataset {s['root']} (preset {s['preset']})"]
     for name, t in s["templates"].items():
         lines.append(f"  template {name}: {t['garment_type']}, {t['num_vertices']} vertices, {t['num_pins']} pins"
-                     f"{', loose' if t['loose'] else ''}")
+                     f"{', loose' if t['loose'] else ''}"
+                     + "".join(f", {k}={v}" for k, v in s.get("sim_templates", {}).get(name, {}).items()))
     lines.append(f"  body shapes: {', '.join(s['body_shapes'])}")
     done = [r for r in s["clips"] if r["status"] == "done"]
     counts = {st: sum(r["status"] == st for r in s["clips"]) for st in ("done", "failed", "pending")}

@@ -23,6 +23,8 @@ class GarmentSpec:
     kwargs: dict = field(default_factory=dict)
     path: str | None = None  # mesh file for imported garments
     loose: bool | None = None
+    # SimConfig fields this garment's clips are simulated with, over the dataset's (manifest "sim_templates")
+    sim: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -45,6 +47,11 @@ class Preset:
 
 
 AVERAGE = [0.5] * 6
+
+# the skirt's cloth swayed 19 mm RMS on a motionless body, a sway that regrew after the drape was damped
+# to rest (benchmarks/bench_sim_still.py); 10/s of drag leaves 6 mm. The dress sways too (26 mm) but its
+# clips have not been simulated again yet.
+BENCHMARK_SIM = {"skirt": {"air_damping": 10.0}}
 
 
 def _motions(kinds, seeds) -> list[str]:
@@ -88,7 +95,7 @@ def _preset(name: str) -> Preset:
         n = 75
         return Preset(
             "benchmark",
-            [GarmentSpec(g, g) for g in ("tshirt", "pants", "skirt", "dress")],
+            [GarmentSpec(g, g, sim=BENCHMARK_SIM.get(g, {})) for g in ("tshirt", "pants", "skirt", "dress")],
             {"s0": AVERAGE},
             # 6 procedural kinds x 2 seeds + 12 gaits + 2 windows of CMU 01_01 + 5 DeepMimic clips = 31 training
             # clips per garment; gait is the one kind that spreads and turns the hips, as real walking does; the
