@@ -133,3 +133,18 @@ def test_still_body_and_settle_shift_benches_run_on_tiny_data(tiny_dataset_dir):
     assert "the 3 runs' RMS distance from their mean" in p.stdout
     bad = subprocess.run(shift[:-2] + ["0"], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "--settle-shift" in bad.stderr
+
+
+def test_energy_bench_sees_damping_take_energy_out():
+    """``bench_sim_energy.py`` (a kicked hanging sheet, no contact) prints the energy ratio; air damping lowers it."""
+    energy = [sys.executable, str(REPO / "benchmarks" / "bench_sim_energy.py"), "--grid", "6", "--seconds", "1",
+              "--substeps", "4"]
+    gains = []
+    for damping in ("0", "30"):
+        p = subprocess.run(energy + ["--air-damping", damping], capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        assert len(re.findall(r"^  t \d\.\d s: kinetic \d+\.\d+ mJ", p.stdout, re.M)) == 3
+        gains.append(float(re.search(r"^energy gain: (-?\d+\.\d+)$", p.stdout, re.M).group(1)))
+    assert gains[1] < gains[0] - 0.3, gains
+    bad = subprocess.run(energy + ["--kick", "0"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--kick > 0" in bad.stderr and "Traceback" not in bad.stderr

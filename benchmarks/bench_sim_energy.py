@@ -1,0 +1,112 @@
+"""Does the cloth solver add energy? A kicked sheet hanging from its top edge, with no body and no contact.
+
+    .venv/bin/python benchmarks/bench_sim_energy.py [--kick 0.3] [--seconds 5] [--iterations 5] [--substeps 10] \
+        [--air-damping 0] [--grid 20]
+
+A 0.5 x 0.5 m sheet of the skirt's fabric (woven cotton, the built-in values) hangs from its pinned top row in
+newton's VBD solver, with the dataset's time step. Every free vertex is given ``--kick`` m/s across the sheet at
+the start. Printed every 0.5 s: the kinetic energy and the kinetic plus gravitational energy above the start, in
+mJ. Physical cloth can only lose that energy (its elastic energy is not counted, and is >= 0); the last line is
+its ratio at the end against the start (``energy gain: X``). A gain above 1 means the solver feeds motion, as it
+fed the skirt's sway on a still body (``bench_sim_still.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+
+def sheet(n: int, size: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n*n, 3) vertices of a vertical sheet hanging down from z = 1 m, and its (2(n-1)^2, 3) triangles."""
+    xs = np.linspace(-size / 2, size / 2, n)
+    zs = np.linspace(1.0, 1.0 - size, n)
+    v = np.array([[x, 0.0, z] for z in zs for x in xs])
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    f = np.concatenate([np.stack([a, a + n, a + 1], 1), np.stack([a + 1, a + n, a + n + 1], 1)])
+    return v, f
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kick", type=float, default=0.3, help="m/s given to every free vertex at the start")
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--iterations", type=int, default=5)
+    ap.add_argument("--substeps", type=int, default=10)
+    ap.add_argument("--air-damping", type=float, default=0.0, help="1/s, as SimConfig.air_damping")
+    ap.add_argument("--grid", type=int, default=20, help="vertices per side")
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args()
+    if a.grid < 3 or a.substeps < 1 or a.iterations < 1 or a.seconds <= 0 or a.air_damping < 0 or a.kick <= 0:
+        print("error: need --grid >= 3, --substeps and --iterations >= 1, --seconds > 0, --kick > 0, "
+              "--air-damping >= 0", file=sys.stderr)
+        return 2
+
+    import newton
+    import warp as wp
+
+    from skinfree.sim.fabric import get_fabric
+    from skinfree.threads import set_threads
+
+    set_threads(a.threads)
+    wp.config.quiet = True
+    size, fps = 0.5, 30.0
+    v, f = sheet(a.grid, size)
+    fab = get_fabric("woven_cotton")
+    b = newton.ModelBuilder()
+    b.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0, vel=wp.vec3(0.0, 0.0, 0.0),
+                     vertices=[wp.vec3(*p) for p in v.tolist()], indices=f.reshape(-1).tolist(),
+                     density=fab.density, tri_ke=fab.mu, tri_ka=fab.lam, tri_kd=fab.damping,
+                     edge_ke=fab.edge_ke(size / (a.grid - 1)), edge_kd=1e-6, particle_radius=0.004)
+    b.color(include_bending=True)
+    model = b.finalize(device="cpu")
+    pins = np.arange(a.grid)
+    flags = model.particle_flags.numpy()
+    flags[pins] &= ~int(newton.ParticleFlags.ACTIVE)
+    model.particle_flags = wp.array(flags, device="cpu")
+    solver = newton.solvers.SolverVBD(model, iterations=a.iterations)
+    s0, s1 = model.state(), model.state()
+    control = model.control()
+    qd = np.zeros_like(v, dtype=np.float32)
+    qd[a.grid:, 1] = a.kick
+    s0.particle_qd.assign(qd)
+    mass = model.particle_mass.numpy().astype(np.float64)
+    g = float(np.linalg.norm(model.gravity.numpy().reshape(-1, 3)[-1]))
+    dt = 1.0 / fps / a.substeps
+    decay = float(np.exp(-a.air_damping * dt))
+
+    def energy(state) -> tuple[float, float]:
+        q = state.particle_q.numpy().astype(np.float64)
+        ke = 0.5 * float((mass[:, None] * state.particle_qd.numpy().astype(np.float64) ** 2).sum())
+        return ke, ke + g * float((mass * q[:, 2]).sum())
+
+    ke0, e0 = energy(s0)
+    pe0 = e0 - ke0
+    t0 = time.perf_counter()
+    frames = int(round(a.seconds * fps))
+    print(f"sheet {a.grid}x{a.grid}, {fab.name}, kick {a.kick} m/s, {a.iterations} iterations, {a.substeps} substeps,"
+          f" air damping {a.air_damping:g}/s")
+    print(f"  t 0.0 s: kinetic {1000 * ke0:.2f} mJ, kinetic + gravity {1000 * ke0:.2f} mJ")
+    for fi in range(1, frames + 1):
+        for _ in range(a.substeps):
+            if decay < 1:
+                s0.particle_qd.assign(s0.particle_qd.numpy() * decay)
+            s0.clear_forces()
+            solver.step(s0, s1, control, None, dt)
+            s0, s1 = s1, s0
+        if fi % int(fps / 2) == 0 or fi == frames:
+            ke, e = energy(s0)
+            print(f"  t {fi / fps:.1f} s: kinetic {1000 * ke:.2f} mJ, kinetic + gravity {1000 * (e - pe0):.2f} mJ",
+                  flush=True)
+    ke, e = energy(s0)
+    print(f"{time.perf_counter() - t0:.0f} s")
+    print(f"energy gain: {(e - pe0) / ke0:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
