@@ -102,7 +102,6 @@ def main() -> int:
             ke, e = energy(s0)
             print(f"  t {fi / fps:.1f} s: kinetic {1000 * ke:.2f} mJ, kinetic + gravity {1000 * (e - pe0):.2f} mJ",
                   flush=True)
-    ke, e = energy(s0)
     print(f"{time.perf_counter() - t0:.0f} s")
     print(f"energy gain: {(e - pe0) / ke0:.2f}")
     return 0

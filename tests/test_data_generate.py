@@ -74,7 +74,6 @@ def test_simulation_failure_is_detected_and_never_written(tiny_dataset, tmp_path
     assert json.loads((root / "clips" / f"{cid}.failed.json").read_text())["clip"] == cid
 
 
-
 def test_a_garments_own_sim_settings_reach_its_clips(tiny_dataset, tmp_path):
     import shutil
 
@@ -105,7 +104,7 @@ def test_a_garments_own_sim_settings_reach_its_clips(tiny_dataset, tmp_path):
     p.garments[0].sim = {"air_damping": 1.0}
     assert Plan(p).digest() != before
     p.garments[0].sim = {"air_drag": 1.0}
-    with pytest.raises(SkinfreeError, match="unknown simulation settings.*air_drag"):
+    with pytest.raises(SkinfreeError, match="simulation settings: unknown config key 'air_drag'"):
         generate(p, tmp_path / "bad", progress=False)
 
 

@@ -8,7 +8,7 @@ import multiprocessing as mp
 import os
 import platform
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from skinfree.body import get_body
+from skinfree.config import config_from_dict
 from skinfree.data.dataset import DATASET_FORMAT, DATASET_VERSION, GarmentDataset, clip_id
 from skinfree.data.presets import GarmentSpec, Preset, get_preset
 from skinfree.data.realism import update_realism
@@ -359,11 +360,11 @@ def generate(
         p.test_motions = list(test_motions)
     for m in p.train_motions + p.test_motions:
         motion_record(m)  # a bad motion name fails here, before any work
-    known = {f.name for f in fields(SimConfig)}
     for g in p.garments:
-        if set(g.sim) - known:
-            raise SkinfreeError(f"garment {g.name!r}: unknown simulation settings {sorted(set(g.sim) - known)} "
-                                f"(known: {', '.join(sorted(known))})")
+        try:
+            config_from_dict(SimConfig, g.sim)  # an unknown key or a wrong type fails here, before any work
+        except SkinfreeError as e:
+            raise SkinfreeError(f"garment {g.name!r}'s simulation settings: {e}") from None
     if jobs < 1:
         raise SkinfreeError(f"--jobs must be at least 1, got {jobs}")
     si, sn = parse_shard(shard)
