@@ -1,14 +1,16 @@
 """Does the cloth solver add energy? A kicked sheet hanging from its top edge, with no body and no contact.
 
     .venv/bin/python benchmarks/bench_sim_energy.py [--kick 0.3] [--seconds 5] [--iterations 5] [--substeps 10] \
-        [--air-damping 0] [--grid 20]
+        [--air-damping 0] [--grid 20] [--bending 1] [--membrane-damping S]
 
 A 0.5 x 0.5 m sheet of the skirt's fabric (woven cotton, the built-in values) hangs from its pinned top row in
 newton's VBD solver, with the dataset's time step. Every free vertex is given ``--kick`` m/s across the sheet at
 the start. Printed every 0.5 s: the kinetic energy and the kinetic plus gravitational energy above the start, in
-mJ. Physical cloth can only lose that energy (its elastic energy is not counted, and is >= 0); the last line is
-its ratio at the end against the start (``energy gain: X``). A gain above 1 means the solver feeds motion, as it
-fed the skirt's sway on a still body (``bench_sim_still.py``).
+mJ. Physical cloth can only lose that energy (its elastic energy is not counted, and is >= 0); the last lines
+give its ratio against the kick: the peak over every frame, the mean over the second half, and at the end
+(``energy gain: X``). The sheet starts at its rest shape, so a ratio above 1 at any time means the solver fed it
+motion, as it fed the skirt's sway on a still body (``bench_sim_still.py``). The energy swings by a factor of
+several within a second, so the peak and the mean say more than one sample.
 """
 
 from __future__ import annotations
@@ -39,11 +41,14 @@ def main() -> int:
     ap.add_argument("--substeps", type=int, default=10)
     ap.add_argument("--air-damping", type=float, default=0.0, help="1/s, as SimConfig.air_damping")
     ap.add_argument("--grid", type=int, default=20, help="vertices per side")
+    ap.add_argument("--bending", type=float, default=1.0, help="a factor on the fabric's bending stiffness")
+    ap.add_argument("--membrane-damping", type=float, default=None, help="newton tri_kd, s (default: the fabric's)")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args()
-    if a.grid < 3 or a.substeps < 1 or a.iterations < 1 or a.seconds <= 0 or a.air_damping < 0 or a.kick <= 0:
+    if a.grid < 3 or a.substeps < 1 or a.iterations < 1 or a.seconds <= 0 or a.air_damping < 0 or a.kick <= 0 \
+            or a.bending < 0 or (a.membrane_damping is not None and a.membrane_damping < 0):
         print("error: need --grid >= 3, --substeps and --iterations >= 1, --seconds > 0, --kick > 0, "
-              "--air-damping >= 0", file=sys.stderr)
+              "--air-damping, --bending and --membrane-damping >= 0", file=sys.stderr)
         return 2
 
     import newton
@@ -57,11 +62,12 @@ def main() -> int:
     size, fps = 0.5, 30.0
     v, f = sheet(a.grid, size)
     fab = get_fabric("woven_cotton")
+    kd = fab.damping if a.membrane_damping is None else a.membrane_damping
     b = newton.ModelBuilder()
     b.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0, vel=wp.vec3(0.0, 0.0, 0.0),
                      vertices=[wp.vec3(*p) for p in v.tolist()], indices=f.reshape(-1).tolist(),
-                     density=fab.density, tri_ke=fab.mu, tri_ka=fab.lam, tri_kd=fab.damping,
-                     edge_ke=fab.edge_ke(size / (a.grid - 1)), edge_kd=1e-6, particle_radius=0.004)
+                     density=fab.density, tri_ke=fab.mu, tri_ka=fab.lam, tri_kd=kd,
+                     edge_ke=a.bending * fab.edge_ke(size / (a.grid - 1)), edge_kd=1e-6, particle_radius=0.004)
     b.color(include_bending=True)
     model = b.finalize(device="cpu")
     pins = np.arange(a.grid)
@@ -88,8 +94,10 @@ def main() -> int:
     pe0 = e0 - ke0
     t0 = time.perf_counter()
     frames = int(round(a.seconds * fps))
+    trace = []  # (kinetic + gravity above the start) / kick, every frame
     print(f"sheet {a.grid}x{a.grid}, {fab.name}, kick {a.kick} m/s, {a.iterations} iterations, {a.substeps} substeps,"
-          f" air damping {a.air_damping:g}/s")
+          f" air damping {a.air_damping:g}/s, bending x{a.bending:g}, membrane damping "
+          f"{kd:g} s")
     print(f"  t 0.0 s: kinetic {1000 * ke0:.2f} mJ, kinetic + gravity {1000 * ke0:.2f} mJ")
     for fi in range(1, frames + 1):
         for _ in range(a.substeps):
@@ -98,11 +106,15 @@ def main() -> int:
             s0.clear_forces()
             solver.step(s0, s1, control, None, dt)
             s0, s1 = s1, s0
+        ke, e = energy(s0)
+        trace.append((e - pe0) / ke0)
         if fi % int(fps / 2) == 0 or fi == frames:
-            ke, e = energy(s0)
             print(f"  t {fi / fps:.1f} s: kinetic {1000 * ke:.2f} mJ, kinetic + gravity {1000 * (e - pe0):.2f} mJ",
                   flush=True)
     print(f"{time.perf_counter() - t0:.0f} s")
+    late = trace[len(trace) // 2:]
+    peak = int(np.argmax(trace))
+    print(f"peak: {trace[peak]:.2f} at t {(peak + 1) / fps:.2f} s; mean over the second half: {np.mean(late):.2f}")
     print(f"energy gain: {(e - pe0) / ke0:.2f}")
     return 0
 

@@ -145,6 +145,11 @@ def test_energy_bench_sees_damping_take_energy_out():
         assert p.returncode == 0, p.stderr[-2000:]
         assert len(re.findall(r"^  t \d\.\d s: kinetic \d+\.\d+ mJ", p.stdout, re.M)) == 3
         gains.append(float(re.search(r"^energy gain: (-?\d+\.\d+)$", p.stdout, re.M).group(1)))
+        peak, late = re.search(r"^peak: (-?\d+\.\d+) at t \d\.\d\d s; mean over the second half: (-?\d+\.\d+)$",
+                               p.stdout, re.M).groups()
+        assert float(peak) >= max(float(late), gains[-1]), p.stdout
     assert gains[1] < gains[0] - 0.3, gains
     bad = subprocess.run(energy + ["--kick", "0"], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "--kick > 0" in bad.stderr and "Traceback" not in bad.stderr
+    bad = subprocess.run(energy + ["--membrane-damping", "-1"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--membrane-damping >= 0" in bad.stderr and "Traceback" not in bad.stderr
