@@ -98,6 +98,7 @@ def test_a_garments_own_sim_settings_reach_its_clips(tiny_dataset, tmp_path):
     # `--garment skirt` keeps the preset's own settings for it, and they are part of the plan
     bench = get_preset("benchmark")
     assert garment_spec_from_arg("skirt", bench).sim == {"air_damping": 10.0}
+    assert garment_spec_from_arg("dress", bench).sim == {"air_damping": 10.0}
     assert garment_spec_from_arg("tshirt", bench).sim == {}
     p = get_preset("tiny")
     before = Plan(p).digest()

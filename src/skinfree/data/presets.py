@@ -48,10 +48,10 @@ class Preset:
 
 AVERAGE = [0.5] * 6
 
-# the skirt's cloth swayed 19 mm RMS on a motionless body, a sway that regrew after the drape was damped
-# to rest (benchmarks/bench_sim_still.py); 10/s of drag leaves 6 mm. The dress sways too (26 mm) but its
-# clips have not been simulated again yet.
-BENCHMARK_SIM = {"skirt": {"air_damping": 10.0}}
+# newton's VBD feeds a swinging sheet energy (benchmarks/bench_sim_energy.py): on a motionless body the skirt
+# swayed 17 mm RMS and the dress 25 mm, regrowing after a damped drape (bench_sim_still.py); 10/s of drag
+# leaves 6 and 8 mm.
+BENCHMARK_SIM = {"skirt": {"air_damping": 10.0}, "dress": {"air_damping": 10.0}}
 
 
 def _motions(kinds, seeds) -> list[str]:
