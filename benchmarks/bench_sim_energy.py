@@ -34,11 +34,14 @@ def sheet(n: int, size: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def main() -> int:
+    from skinfree.sim.cloth import SimConfig
+
+    dflt = SimConfig()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kick", type=float, default=0.3, help="m/s given to every free vertex at the start")
     ap.add_argument("--seconds", type=float, default=5.0)
-    ap.add_argument("--iterations", type=int, default=5)
-    ap.add_argument("--substeps", type=int, default=10)
+    ap.add_argument("--iterations", type=int, default=dflt.iterations)
+    ap.add_argument("--substeps", type=int, default=dflt.substeps)
     ap.add_argument("--air-damping", type=float, default=0.0, help="1/s, as SimConfig.air_damping")
     ap.add_argument("--grid", type=int, default=20, help="vertices per side")
     ap.add_argument("--bending", type=float, default=1.0, help="a factor on the fabric's bending stiffness")
@@ -54,6 +57,8 @@ def main() -> int:
     import newton
     import warp as wp
 
+    from skinfree.garments.template import GarmentTemplate
+    from skinfree.sim.cloth import material
     from skinfree.sim.fabric import get_fabric
     from skinfree.threads import set_threads
 
@@ -61,13 +66,16 @@ def main() -> int:
     wp.config.quiet = True
     size, fps = 0.5, 30.0
     v, f = sheet(a.grid, size)
-    fab = get_fabric("woven_cotton")
-    kd = fab.damping if a.membrane_damping is None else a.membrane_damping
+    cfg = SimConfig(tri_kd=a.membrane_damping)
+    mat = material(GarmentTemplate("sheet", "skirt", v.astype(np.float32), f, fabric="woven_cotton"), cfg)
+    # bending from the grid spacing, not material()'s mean edge (diagonals in), as the README's figures were measured
+    edge_ke = a.bending * get_fabric(mat["fabric"]).edge_ke(size / (a.grid - 1))
+    kd = mat["tri_kd"]
     b = newton.ModelBuilder()
     b.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0, vel=wp.vec3(0.0, 0.0, 0.0),
                      vertices=[wp.vec3(*p) for p in v.tolist()], indices=f.reshape(-1).tolist(),
-                     density=fab.density, tri_ke=fab.mu, tri_ka=fab.lam, tri_kd=kd,
-                     edge_ke=a.bending * fab.edge_ke(size / (a.grid - 1)), edge_kd=1e-6, particle_radius=0.004)
+                     density=mat["density"], tri_ke=mat["tri_ke"], tri_ka=mat["tri_ka"], tri_kd=kd,
+                     edge_ke=edge_ke, edge_kd=cfg.edge_kd, particle_radius=cfg.particle_radius)
     b.color(include_bending=True)
     model = b.finalize(device="cpu")
     pins = np.arange(a.grid)
@@ -95,9 +103,8 @@ def main() -> int:
     t0 = time.perf_counter()
     frames = int(round(a.seconds * fps))
     trace = []  # (kinetic + gravity above the start) / kick, every frame
-    print(f"sheet {a.grid}x{a.grid}, {fab.name}, kick {a.kick} m/s, {a.iterations} iterations, {a.substeps} substeps,"
-          f" air damping {a.air_damping:g}/s, bending x{a.bending:g}, membrane damping "
-          f"{kd:g} s")
+    print(f"sheet {a.grid}x{a.grid}, {mat['fabric']}, kick {a.kick} m/s, {a.iterations} iterations, "
+          f"{a.substeps} substeps, air damping {a.air_damping:g}/s, bending x{a.bending:g}, membrane damping {kd:g} s")
     print(f"  t 0.0 s: kinetic {1000 * ke0:.2f} mJ, kinetic + gravity {1000 * ke0:.2f} mJ")
     for fi in range(1, frames + 1):
         for _ in range(a.substeps):
