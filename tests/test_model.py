@@ -337,3 +337,25 @@ def test_the_decoder_gives_the_same_images_a_few_at_a_time(monkeypatch):
         parts = dec(tokens)
     assert calls == [2, 2, 1]
     assert torch.allclose(parts, whole, atol=1e-6)
+
+
+def test_bf16_on_a_cpu_without_native_bf16_warns_once(monkeypatch, caplog):
+    """Emulated bf16 ran the CPU networks 13x slower than fp32 (AVX2 CPU): the user is told, once."""
+    from skinfree.model import predictor
+
+    nets = {"pos": TransferNet(tiny_cfg(), 32).eval()}
+    monkeypatch.setattr(predictor, "_warned_emulated_bf16", False)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
+    with caplog.at_level("WARNING", logger="skinfree.model.predictor"):
+        TransferPredictor(nets, precision="bf16")
+        TransferPredictor(nets, precision="bf16")
+        TransferPredictor(nets)
+    warned = [r for r in caplog.records if "no native bf16" in r.getMessage()]
+    assert len(warned) == 1
+    assert predictor.native_bf16("cuda") and not predictor.native_bf16("cpu")
+    monkeypatch.setattr(predictor, "_warned_emulated_bf16", False)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="skinfree.model.predictor"):
+        TransferPredictor(nets, precision="bf16")
+    assert not [r for r in caplog.records if "no native bf16" in r.getMessage()]

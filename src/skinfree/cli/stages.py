@@ -163,7 +163,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-obj", action="store_true", help="write only the sequence .npz")
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
                    help="the networks' precision: bf16 runs them under bfloat16 autocast (2.3-2.6x faster on "
-                        "CPUs with AMX; the ridge base stays fp32); default fp32")
+                        "CPUs with AMX, 13x slower where it is emulated, as on AVX2-only CPUs; the ridge base stays "
+                        "fp32); default fp32")
     add_run_arguments(p)
     p.set_defaults(func=_cmd_predict)
 

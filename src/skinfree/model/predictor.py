@@ -4,12 +4,36 @@ features are computed once per garment. Loading a run folder is :func:`skinfree.
 from __future__ import annotations
 
 import contextlib
+import logging
 from typing import Any
 
 import torch
 
 from skinfree.errors import SkinfreeError
 from skinfree.model.network import TransferNet, fold_views, unfold_views
+
+log = logging.getLogger(__name__)
+_warned_emulated_bf16 = False
+
+
+def native_bf16(device: str | torch.device = "cpu") -> bool:
+    """Whether bf16 matmuls run natively on ``device`` (a CPU needs AVX512-BF16 or AMX; GPUs: True)."""
+    if torch.device(device).type != "cpu":
+        return True
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def warn_if_emulated_bf16(device: str | torch.device, what: str) -> None:
+    """Warn once per process that bf16 is emulated here: on an AVX2-only CPU (AMD EPYC, one thread) the CPU
+    config's networks ran 13x slower in bf16 than in fp32 (benchmarks/bench_bf16.py)."""
+    global _warned_emulated_bf16
+    if not _warned_emulated_bf16 and not native_bf16(device):
+        _warned_emulated_bf16 = True
+        log.warning("%s in bf16, but this CPU has no native bf16 (AVX512-BF16 or AMX): it is emulated and runs "
+                    "many times slower than fp32; use fp32 here", what)
 
 
 class TransferPredictor:
@@ -36,6 +60,8 @@ class TransferPredictor:
             raise SkinfreeError(f"unknown precision {precision!r} (known: {', '.join(self.PRECISIONS)})")
         self.precision = precision
         self.device = torch.device(device)
+        if precision == "bf16":
+            warn_if_emulated_bf16(self.device, "the networks run")
         self.models = {m: net.to(self.device).eval() for m, net in models.items()}
         self.config = config
         self._cache: dict[tuple[str, str], tuple[torch.Tensor, torch.Tensor]] = {}

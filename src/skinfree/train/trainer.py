@@ -26,6 +26,7 @@ from skinfree.config import apply_overrides, config_from_dict, config_to_dict, r
 from skinfree.errors import SkinfreeError
 from skinfree.model.loss import masked_l1, masked_mae_sums
 from skinfree.model.network import MODALITIES, TransferNet, predict_views
+from skinfree.model.predictor import warn_if_emulated_bf16
 from skinfree.train.checkpoint import has_checkpoint, load_checkpoint, load_weights_into, save_checkpoint
 from skinfree.train.config import RESUMABLE_KEYS, TrainConfig, config_differences
 from skinfree.train.data import CachedModality, SampleSchedule, check_item, collate, history_key, modality_keys
@@ -140,6 +141,7 @@ def _history(batch: dict, modality: str, device: torch.device) -> torch.Tensor |
 
 def _autocast(cfg: TrainConfig, device: torch.device):
     if cfg.precision == "bf16":
+        warn_if_emulated_bf16(device, "training runs")
         return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 
