@@ -1,6 +1,9 @@
-"""FLOP counting for the speed benchmarks: torch's counter, plus the CPU attention kernel it leaves out."""
+"""FLOP counting for the speed benchmarks: torch's counter, plus the CPU attention kernel it leaves out, and the
+CPU the floor is measured on (the networks' ratio to it depends on the vector width: README, "On a second CPU")."""
 
 from __future__ import annotations
+
+import platform
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
@@ -15,3 +18,18 @@ def flop_counter() -> FlopCounterMode:
     counts as zero (its CPU flash kernel has no formula): 4 % of the CPU config's inference FLOPs."""
     cpu_flash = torch.ops.aten._scaled_dot_product_flash_attention_for_cpu
     return FlopCounterMode(display=False, custom_mapping={cpu_flash: _cpu_attention})
+
+
+def cpu_label() -> str:
+    """'<model name> (<torch's vector ISA>, native bf16: yes|no)', e.g. 'AMD EPYC (AVX2, native bf16: no)'."""
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            name = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), name)
+    except OSError:
+        pass
+    try:
+        bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        bf16 = False
+    return f"{name} ({torch.backends.cpu.get_cpu_capability()}, native bf16: {'yes' if bf16 else 'no'})"

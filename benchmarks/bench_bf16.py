@@ -14,6 +14,7 @@ import time
 
 import torch
 
+from _flops import cpu_label
 from skinfree.model import TransferNet
 from skinfree.threads import set_threads
 from skinfree.train.config import make_train_config
@@ -35,6 +36,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=4.0)
     a = ap.parse_args()
     set_threads(a.threads)
+    print(f"cpu: {cpu_label()}")
     m = torch.randn(1024, 1024)
     for name, x in (("fp32", m), ("bf16", m.bfloat16())):
         print(f"{name} 1024^2 matmul: {2 * 1024 ** 3 * rate(lambda: x @ x, a.seconds / 2) / 1e9:.0f} GFLOP/s")

@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from _flops import flop_counter
+from _flops import cpu_label, flop_counter
 from skinfree.model import TransferNet, TransferPredictor, masked_l1, predict_views
 from skinfree.model import decoder as decoder_mod
 from skinfree.train.config import make_train_config
@@ -156,7 +156,7 @@ def main() -> None:
 
     logging.getLogger("skinfree").setLevel(logging.ERROR)
     mm = matmul_gflops()
-    print(f"threads {args.threads}; fp32 matmul (1024^3): {mm:.1f} GFLOP/s")
+    print(f"cpu: {cpu_label()}; threads {args.threads}; fp32 matmul (1024^3): {mm:.1f} GFLOP/s")
     rows = []
     for name in args.config or ["cpu", "paper"]:
         big = name == "paper"

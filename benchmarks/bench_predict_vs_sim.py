@@ -145,6 +145,9 @@ def main() -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     shape = tpl.body_shape
+    from _flops import cpu_label
+
+    print(f"cpu: {cpu_label()}")
     print(f"{a.garment}: {tpl.num_vertices} vertices, {a.frames} frames of {a.motion}, {threads} torch thread(s), "
           f"{label}, fusion {a.fusion!r}")
 

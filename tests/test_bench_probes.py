@@ -153,3 +153,11 @@ def test_energy_bench_sees_damping_take_energy_out():
     assert bad.returncode == 2 and "--kick > 0" in bad.stderr and "Traceback" not in bad.stderr
     bad = subprocess.run(energy + ["--membrane-damping", "-1"], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "--membrane-damping >= 0" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_the_speed_benchmarks_name_the_cpu_they_ran_on():
+    from _flops import cpu_label
+
+    label = cpu_label()
+    isa = torch.backends.cpu.get_cpu_capability()
+    assert re.fullmatch(rf".+ \({re.escape(isa)}, native bf16: (yes|no)\)", label), label
