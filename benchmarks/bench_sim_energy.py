@@ -1,7 +1,7 @@
 """Does the cloth solver add energy? A kicked sheet hanging from its top edge, with no body and no contact.
 
     .venv/bin/python benchmarks/bench_sim_energy.py [--kick 0.3] [--seconds 5] [--iterations 5] [--substeps 10] \
-        [--air-damping 0] [--grid 20] [--bending 1] [--membrane-damping S]
+        [--air-damping 0] [--grid 20] [--bending 1] [--membrane 1] [--area 1] [--membrane-damping S]
 
 A 0.5 x 0.5 m sheet of the skirt's fabric (woven cotton, the built-in values) hangs from its pinned top row in
 newton's VBD solver, with the dataset's time step. Every free vertex is given ``--kick`` m/s across the sheet at
@@ -45,13 +45,17 @@ def main() -> int:
     ap.add_argument("--air-damping", type=float, default=0.0, help="1/s, as SimConfig.air_damping")
     ap.add_argument("--grid", type=int, default=20, help="vertices per side")
     ap.add_argument("--bending", type=float, default=1.0, help="a factor on the fabric's bending stiffness")
+    ap.add_argument("--membrane", type=float, default=1.0,
+                    help="a factor on the fabric's membrane stiffness (newton tri_ke and tri_ka)")
+    ap.add_argument("--area", type=float, default=1.0, help="a further factor on its area stiffness (tri_ka)")
     ap.add_argument("--membrane-damping", type=float, default=None, help="newton tri_kd, s (default: the fabric's)")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args()
     if a.grid < 3 or a.substeps < 1 or a.iterations < 1 or a.seconds <= 0 or a.air_damping < 0 or a.kick <= 0 \
-            or a.bending < 0 or (a.membrane_damping is not None and a.membrane_damping < 0):
+            or a.bending < 0 or a.membrane <= 0 or a.area < 0 \
+            or (a.membrane_damping is not None and a.membrane_damping < 0):
         print("error: need --grid >= 3, --substeps and --iterations >= 1, --seconds > 0, --kick > 0, "
-              "--air-damping, --bending and --membrane-damping >= 0", file=sys.stderr)
+              "--membrane > 0, --air-damping, --bending, --area and --membrane-damping >= 0", file=sys.stderr)
         return 2
 
     import newton
@@ -74,7 +78,8 @@ def main() -> int:
     b = newton.ModelBuilder()
     b.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0, vel=wp.vec3(0.0, 0.0, 0.0),
                      vertices=[wp.vec3(*p) for p in v.tolist()], indices=f.reshape(-1).tolist(),
-                     density=mat["density"], tri_ke=mat["tri_ke"], tri_ka=mat["tri_ka"], tri_kd=kd,
+                     density=mat["density"], tri_ke=a.membrane * mat["tri_ke"],
+                     tri_ka=a.membrane * a.area * mat["tri_ka"], tri_kd=kd,
                      edge_ke=edge_ke, edge_kd=cfg.edge_kd, particle_radius=cfg.particle_radius)
     b.color(include_bending=True)
     model = b.finalize(device="cpu")
@@ -104,7 +109,8 @@ def main() -> int:
     frames = int(round(a.seconds * fps))
     trace = []  # (kinetic + gravity above the start) / kick, every frame
     print(f"sheet {a.grid}x{a.grid}, {mat['fabric']}, kick {a.kick} m/s, {a.iterations} iterations, "
-          f"{a.substeps} substeps, air damping {a.air_damping:g}/s, bending x{a.bending:g}, membrane damping {kd:g} s")
+          f"{a.substeps} substeps, air damping {a.air_damping:g}/s, bending x{a.bending:g}, membrane "
+          f"x{a.membrane:g} (area x{a.area:g}), membrane damping {kd:g} s")
     print(f"  t 0.0 s: kinetic {1000 * ke0:.2f} mJ, kinetic + gravity {1000 * ke0:.2f} mJ")
     for fi in range(1, frames + 1):
         for _ in range(a.substeps):

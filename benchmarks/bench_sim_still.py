@@ -1,11 +1,12 @@
 """How still does the simulated cloth hang on a motionless body? A floor under every method's error.
 
     .venv/bin/python benchmarks/bench_sim_still.py --data data/b_skirt [--clip skirt__s0__armraise_00] \
-        [--frames 45] [--set air_damping=10 --set iterations=10 ...] [--threads 2]
+        [--frames 45] [--set air_damping=10 --set iterations=10 --set air_damping=0,tri_ka=0 ...] [--threads 2]
 
 The clip's body is held at its first frame for ``--frames`` frames and its garment simulated from the dataset's
-template with the settings its clips had, the garment's own included (each ``--set KEY=VALUE`` overrides one
-:class:`SimConfig` field; one run per ``--set`` plus one with none). A cloth on a still body should come to rest.
+template with the settings its clips had, the garment's own included (each ``--set KEY=VALUE[,KEY=VALUE]``
+overrides :class:`SimConfig` fields; one run per ``--set`` plus one with none). A cloth on a still body should come
+to rest.
 Printed per run: the RMS distance in mm of the last two thirds of the frames from their mean shape (what no method
 that sees only the body can predict on such frames: the best prediction is that mean), the mean step between
 frames in mm, and how far frame 0 lies from the stored clip's frame 0 (0 for the dataset's own settings: the run
@@ -29,7 +30,8 @@ def main() -> int:
                                    "(default: the first finished one)")
     ap.add_argument("--frames", type=int, default=45)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a SimConfig field for one more run, e.g. air_damping=10 (repeatable)")
+                    help="SimConfig fields for one more run, e.g. air_damping=10 or air_damping=0,tri_ka=0 "
+                         "(repeatable)")
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
 
@@ -54,7 +56,7 @@ def main() -> int:
             raise SkinfreeError(f"no finished clip {a.clip!r} in {a.data}")
         own = ds.sim_settings(ds.planned_clips[a.clip]["template"])
         runs = [(label, config_from_dict(SimConfig, apply_overrides(dict(own), over)))
-                for label, over in [("the dataset's settings", [])] + [(spec, [spec]) for spec in a.set]]
+                for label, over in [("the dataset's settings", [])] + [(spec, spec.split(",")) for spec in a.set]]
     except SkinfreeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -118,12 +118,14 @@ def test_still_body_and_settle_shift_benches_run_on_tiny_data(tiny_dataset_dir):
     ``bench_sim_repeatability.py --settle-shift`` run, print their figures and refuse bad settings in one line."""
     still = [sys.executable, str(REPO / "benchmarks" / "bench_sim_still.py"), "--data", str(tiny_dataset_dir),
              "--frames", "6", "--threads", "1"]
-    p = subprocess.run(still + ["--set", "air_damping=30"], capture_output=True, text=True, timeout=600)
+    p = subprocess.run(still + ["--set", "air_damping=30", "--set", "air_damping=0,tri_ka=0"], capture_output=True,
+                       text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     runs = re.findall(r"^(.*): \d+ s; motion on the still body: (\d+\.\d+) mm RMS", p.stdout, re.M)
-    assert [r[0] for r in runs] == ["the dataset's settings", "air_damping=30"]
+    assert [r[0] for r in runs] == ["the dataset's settings", "air_damping=30", "air_damping=0,tri_ka=0"]
     assert "0.00 mm from the stored clip's" in p.stdout or "frame 0" in p.stdout
-    bad = subprocess.run(still + ["--set", "no_such_field=1"], capture_output=True, text=True, timeout=600)
+    bad = subprocess.run(still + ["--set", "air_damping=1,no_such_field=1"], capture_output=True, text=True,
+                         timeout=600)
     assert bad.returncode == 2 and "unknown config key 'no_such_field'" in bad.stderr and "Traceback" not in bad.stderr
     shift = [sys.executable, str(REPO / "benchmarks" / "bench_sim_repeatability.py"), "--data",
              str(tiny_dataset_dir), "--max-clips", "1", "--settle-shift", "1", "2"]
@@ -153,6 +155,8 @@ def test_energy_bench_sees_damping_take_energy_out():
     assert bad.returncode == 2 and "--kick > 0" in bad.stderr and "Traceback" not in bad.stderr
     bad = subprocess.run(energy + ["--membrane-damping", "-1"], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "--membrane-damping >= 0" in bad.stderr and "Traceback" not in bad.stderr
+    bad = subprocess.run(energy + ["--membrane", "0"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--membrane > 0" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_the_speed_benchmarks_name_the_cpu_they_ran_on():
