@@ -8,6 +8,8 @@ import platform
 import torch
 from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
+from skinfree.model.predictor import native_bf16
+
 
 def _cpu_attention(query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs) -> int:
     return sdpa_flop_count(query_shape, key_shape, value_shape)
@@ -28,8 +30,5 @@ def cpu_label() -> str:
             name = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), name)
     except OSError:
         pass
-    try:
-        bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        bf16 = False
-    return f"{name} ({torch.backends.cpu.get_cpu_capability()}, native bf16: {'yes' if bf16 else 'no'})"
+    bf16 = "yes" if native_bf16("cpu") else "no"
+    return f"{name} ({torch.backends.cpu.get_cpu_capability()}, native bf16: {bf16})"

@@ -344,7 +344,7 @@ def test_bf16_on_a_cpu_without_native_bf16_warns_once(monkeypatch, caplog):
     from skinfree.model import predictor
 
     nets = {"pos": TransferNet(tiny_cfg(), 32).eval()}
-    monkeypatch.setattr(predictor, "_warned_emulated_bf16", False)
+    monkeypatch.setattr(predictor, "_bf16_checked", False)
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
     with caplog.at_level("WARNING", logger="skinfree.model.predictor"):
         TransferPredictor(nets, precision="bf16")
@@ -353,7 +353,7 @@ def test_bf16_on_a_cpu_without_native_bf16_warns_once(monkeypatch, caplog):
     warned = [r for r in caplog.records if "no native bf16" in r.getMessage()]
     assert len(warned) == 1
     assert predictor.native_bf16("cuda") and not predictor.native_bf16("cpu")
-    monkeypatch.setattr(predictor, "_warned_emulated_bf16", False)
+    monkeypatch.setattr(predictor, "_bf16_checked", False)
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
     caplog.clear()
     with caplog.at_level("WARNING", logger="skinfree.model.predictor"):

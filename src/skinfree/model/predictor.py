@@ -13,7 +13,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.model.network import TransferNet, fold_views, unfold_views
 
 log = logging.getLogger(__name__)
-_warned_emulated_bf16 = False
+_bf16_checked = False  # once per process: the training loop asks every step
 
 
 def native_bf16(device: str | torch.device = "cpu") -> bool:
@@ -29,9 +29,11 @@ def native_bf16(device: str | torch.device = "cpu") -> bool:
 def warn_if_emulated_bf16(device: str | torch.device, what: str) -> None:
     """Warn once per process that bf16 is emulated here: on an AVX2-only CPU (AMD EPYC, one thread) the CPU
     config's networks ran 13x slower in bf16 than in fp32 (benchmarks/bench_bf16.py)."""
-    global _warned_emulated_bf16
-    if not _warned_emulated_bf16 and not native_bf16(device):
-        _warned_emulated_bf16 = True
+    global _bf16_checked
+    if _bf16_checked:
+        return
+    _bf16_checked = True
+    if not native_bf16(device):
         log.warning("%s in bf16, but this CPU has no native bf16 (AVX512-BF16 or AMX): it is emulated and runs "
                     "many times slower than fp32; use fp32 here", what)
 
