@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 STAMP := $(VENV)/.skinfree-installed
 
-.PHONY: demo test bench venv clean-venv
+.PHONY: demo test test-fast bench venv clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(VENV)/bin/python || $(PY) -m venv $(VENV)
@@ -18,6 +18,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q tests
+
+# every package's tests without the slow ones (the cloth simulator, network training beyond a few steps)
+test-fast: $(STAMP)
+	$(VENV)/bin/python -m pytest -q -m "not slow" tests
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/run_all.py

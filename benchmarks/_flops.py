@@ -1,5 +1,5 @@
 """FLOP counting for the speed benchmarks: torch's counter, plus the CPU attention kernel it leaves out, and the
-CPU the floor is measured on (the networks' ratio to it depends on the vector width: README, "On a second CPU")."""
+CPU the floor is measured on (the networks' ratio to it depends on the vector width: docs/findings.md, "The FLOP floor")."""
 
 from __future__ import annotations
 

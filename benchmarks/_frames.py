@@ -1,5 +1,5 @@
-"""Shared by the closed-form probes (``bench_linear_bases.py``, ``bench_kernel_cv.py``): one garment's frames of
-one split as stacked position images."""
+"""One garment's frames of one split as stacked position images: shared by ``bench_learnability.py`` and the
+closed-form probes of ``experiments/`` (which put this folder on ``sys.path``)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,7 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     (F, V, 3, H, W) float64 encoded images, ``clip`` (F,) clip ids, ``frame`` (F,) frame numbers, ``mocap``
     (F,) bool (``@`` in the clip id), ``mask`` (V, 1, H, W) the garment's silhouette, ``body_weight`` (V, 1, H, W)
     the share of each body pixel's skinning on the garment's bones (``model.base_garment_bones``; on the body of
-    the garment's first clip of the split, as training takes it), ``side_weight`` (2, V, 1, H, W) that share on
-    the garment's left and right bones (``model.base_side_kernel``), ``loose`` whether the garment hangs free of the
+    the garment's first clip of the split, as training takes it), ``loose`` whether the garment hangs free of the
     body (the anchor gain's switch) and ``mm`` the millimetres per image unit; with ``history`` (lags in frames)
     also ``body_pos_history`` (F, L, V, 3, H, W), the body images those frames before (as ``model.base_history``
     takes them). ``encoding``: another dataset's position encoding (default: this one's), returned as ``encoding``.
@@ -36,10 +35,6 @@ def stack_frames(data: str, split: str, garment: str, image_size: int, every: in
     out["mocap"] = torch.tensor(["@" in c for c in out["clip"]])
     out["mask"] = items[0]["mask"]
     out["body_weight"] = ds.garment_bone_weight(garment).float()
-    try:
-        out["side_weight"] = ds.side_bone_weight(garment).float()
-    except SkinfreeError:  # a body whose bone names tell no sides apart: only the sides probe needs it
-        out["side_weight"] = None
     out["loose"] = bool(ds.cache.dataset.template(garment).loose)
     out["mm"] = float(np.asarray(ds.cache.encoding().scale).reshape(-1)[0]) * 1000
     out["encoding"] = ds.cache.encoding()

@@ -1,7 +1,7 @@
 """Baseline timings: LBS math, default-config training and prediction speed of the 3D regressors.
 
 Run: ``.venv/bin/python benchmarks/bench_baselines.py [DATASET]`` (one thread; DATASET defaults to
-``/work/data/demo``, else the test cache's ``tiny``). Training uses each baseline's default config, so the
+the demo's, ``runs/demo/data``, else the test cache's ``tiny``). Training uses each baseline's default config, so the
 "fit" figures are what ``skinfree`` users wait for; prediction is reported in frames per second.
 """
 
@@ -20,13 +20,14 @@ from _common import timeit
 def main() -> None:
     torch.set_num_threads(1)
     from skinfree.baselines import get_baseline
-    from skinfree.baselines.common import dataset_body, prepare_clips
+    from skinfree.baselines.common import prepare_clips
     from skinfree.baselines.lbs import SkinnedGarment
     from skinfree.data.dataset import GarmentDataset
 
-    root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("/work/data/demo")
+    repo = Path(__file__).resolve().parents[1]
+    root = Path(sys.argv[1]) if len(sys.argv) > 1 else repo / "runs" / "demo" / "data"
     if not (root / "manifest.json").exists():
-        root = Path(__file__).resolve().parents[1] / ".test-cache" / "tiny"
+        root = repo / ".test-cache" / "tiny"
     ds = GarmentDataset(root)
     template = ds.template_names[0]
     clips = prepare_clips(ds, template, "train")
@@ -34,7 +35,7 @@ def main() -> None:
     print(f"dataset {root} ({template}, {len(clips)} train clips, {frames} frames)")
 
     c = clips[0]
-    sk = SkinnedGarment(dataset_body(ds), ds.template(template))
+    sk = SkinnedGarment(ds.body(), ds.template(template))
     t = sk.transforms(c.body.bone_transforms, c.body_shape)
     g = torch.from_numpy(c.garment)
     v = torch.from_numpy(ds.template(template).vertices)

@@ -49,9 +49,8 @@ def main() -> int:
         return 2
     ds = gp.dataset
     tpl = ds.template(g)
-    from skinfree.body import get_body
 
-    faces = get_body(ds.manifest.get("body", "anny")).faces
+    faces = ds.body().faces
     clips = []
     for cid in ds.clip_ids(split="test", template=g):
         clip = ds.load_clip(cid)

@@ -121,7 +121,6 @@ def main() -> int:
     ap.add_argument("--threads", type=int, help="torch threads (default: the cores not already busy)")
     a = ap.parse_args()
 
-    from skinfree.body import get_body
     from skinfree.data.dataset import GarmentDataset
     from skinfree.data.generate import clip_motion, collision_faces, motion_record
     from skinfree.errors import SkinfreeError
@@ -135,7 +134,7 @@ def main() -> int:
         if a.garment not in ds.template_names:
             raise SkinfreeError(f"{a.data} has no garment {a.garment!r} (has {', '.join(ds.template_names)})")
         tpl = ds.template(a.garment)
-        body = get_body(ds.manifest.get("body", "anny"))
+        body = ds.body()
         # as data generation makes a clip: ramped in from the rest pose, so the cloth does not start mid-stride
         motion = clip_motion({**motion_record(a.motion), "num_frames": a.frames, "fps": 30.0, "ramp_s": 0.5}, body)
         poses = torch.from_numpy(motion.poses[: a.frames])

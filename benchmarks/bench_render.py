@@ -96,7 +96,7 @@ def main() -> None:
         root = make_dataset(Path(d) / "ds", frames=4)
         for res in (64, 128, 256):
             t0 = time.perf_counter()
-            ds = FrameImageDataset(root, "train", resolution=res)
+            ds = FrameImageDataset(root, "train", image_size=res)
             build = time.perf_counter() - t0
             t = timeit(lambda: [ds[i] for i in range(len(ds))], repeat=3) / len(ds)
             print(f"{res:4d}px  first construction (rasters, encoding, clip caches) {build:5.2f} s  item {t * 1e3:5.2f} ms")

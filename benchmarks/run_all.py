@@ -1,4 +1,7 @@
-"""Run every benchmark in this folder one after the other (``make bench``); each prints its own figures."""
+"""Run every benchmark in this folder one after the other (``make bench``); each prints its own figures.
+
+The research probes that produced docs/findings.md live in ``experiments/`` and are run one at a time, by hand.
+"""
 
 from __future__ import annotations
 
@@ -12,16 +15,9 @@ HERE = Path(__file__).resolve().parent
 #: scripts that measure a trained run: they take the demo's (``make demo``) and are skipped without it
 DEMO = HERE.parent / "runs" / "demo"
 NEEDS_DEMO = {
-    "bench_crossfit.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--steps", "100"],
-    "bench_error_budget.py": ["--run", str(DEMO / "run")],
     "bench_fusion_modes.py": ["--run", str(DEMO / "run")],
-    "bench_generalisation.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--draws", "2"],
-    "bench_kernel_cv.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--weights", "10", "30",
-                           "--widths", "0.5", "1", "--components", "32"],
-    "bench_linear_bases.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],
+    "bench_learnability.py": ["--data", str(DEMO / "data"), "--garment", "tshirt", "--steps", "100", "--overfit", "50"],
     "bench_predict_vs_sim.py": ["--data", str(DEMO / "data"), "--run", str(DEMO / "run"), "--garment", "tshirt"],
-    "bench_sim_repeatability.py": ["--data", str(DEMO / "data"), "--garment", "tshirt"],
-    "bench_sim_still.py": ["--data", str(DEMO / "data"), "--frames", "12", "--set", "air_damping=10"],
 }
 
 

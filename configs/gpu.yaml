@@ -40,7 +40,7 @@ model:
   base_anchor_gain_loose_only: true
   base_garment_bones: true      # beyond the paper: the ridge base weighs body pixels by the garment's bones
 data:
-  val_split: test
+  val_split: val
   val_max_frames: 64
   train_max_frames: null
   cache: true

@@ -40,7 +40,7 @@ model:
   base_anchor_gain_loose_only: false
   base_garment_bones: false
 data:
-  val_split: test
+  val_split: val
   val_max_frames: 256
   train_max_frames: null
   cache: false

@@ -10,7 +10,7 @@ import torch
 
 from skinfree.baselines import NETWORK_ABLATIONS, ablation_overrides, get_baseline, load_any
 from skinfree.baselines.auto_uv import build_uv_raster
-from skinfree.baselines.common import dataset_body, prepare_clips
+from skinfree.baselines.common import prepare_clips
 from skinfree.baselines.image_base import ImageVariantConfig, render_pair
 from skinfree.baselines.image_lbs import ITLBSBaseline, LBSITBaseline
 from skinfree.errors import SkinfreeError
@@ -32,7 +32,7 @@ def _ready(cls, dataset, template="tshirt"):
     """A variant with its data prepared as ``fit`` does, without training."""
     m = cls()
     m.config = ImageVariantConfig()
-    m.body, m.template = dataset_body(dataset), dataset.template(template)
+    m.body, m.template = dataset.body(), dataset.template(template)
     m._open_cache(dataset, RES, 30.0, 0.05, None)
     m._prepare(dataset, template)
     m._clips = {c.clip_id: c for c in prepare_clips(dataset, template, split=None)}

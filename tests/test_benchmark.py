@@ -18,6 +18,7 @@ def _cfg(data, iterations=3, fusion_ablation=True):
                            fusion_ablation=fusion_ablation, images=False)
 
 
+@pytest.mark.slow
 def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
     from skinfree.pipeline.benchmark import run_benchmark
     from skinfree.eval.methods import prediction_path

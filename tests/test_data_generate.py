@@ -49,6 +49,7 @@ def test_tiny_clips_are_plausible(tiny_dataset, body):
         assert garm_disp[moving].mean() > 0.5 * body_disp[moving].mean()
 
 
+@pytest.mark.slow
 def test_simulation_failure_is_detected_and_never_written(tiny_dataset, tmp_path, body):
     tpl = tiny_dataset.template("tshirt")
     rest = body.rest_vertices().numpy()[None].repeat(3, 0)
@@ -74,6 +75,7 @@ def test_simulation_failure_is_detected_and_never_written(tiny_dataset, tmp_path
     assert json.loads((root / "clips" / f"{cid}.failed.json").read_text())["clip"] == cid
 
 
+@pytest.mark.slow
 def test_a_garments_own_sim_settings_reach_its_clips(tiny_dataset, tmp_path):
     import shutil
 
@@ -118,6 +120,7 @@ MICRO = (
 )
 
 
+@pytest.mark.slow
 def test_kill_and_resume_loses_nothing(tmp_path):
     out = tmp_path / "micro"
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
@@ -150,6 +153,7 @@ def _cli(*args, **kw):
     return subprocess.run([*SKINFREE, *args], capture_output=True, text=True, env=env, **kw)
 
 
+@pytest.mark.slow
 def test_cli_user_errors_are_one_line_exit_2(tmp_path, tiny_dataset_dir):
     cases = [
         ("data", "generate", "--preset", "huge", "--out", str(tmp_path / "a")),
@@ -170,6 +174,7 @@ def test_cli_user_errors_are_one_line_exit_2(tmp_path, tiny_dataset_dir):
     assert len(GarmentDataset(tiny_dataset_dir).clip_ids()) == 2
 
 
+@pytest.mark.slow
 def test_cli_help_everywhere():
     for args in (["--help"], ["data", "--help"], ["data", "generate", "--help"], ["data", "info", "--help"],
                  ["data", "preview", "--help"]):
@@ -177,6 +182,7 @@ def test_cli_help_everywhere():
         assert r.returncode == 0 and "usage:" in r.stdout
 
 
+@pytest.mark.slow
 def test_info_and_preview(tiny_dataset_dir, tmp_path):
     r = _cli("data", "info", str(tiny_dataset_dir))
     assert r.returncode == 0 and "2 done" in r.stdout and "tshirt" in r.stdout

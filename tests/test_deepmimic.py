@@ -111,6 +111,7 @@ def test_other_text_files_are_not_taken_for_motions(tmp_path):
         read_deepmimic(other)
 
 
+@pytest.mark.slow
 def test_builtin_walk_retargets_and_walks_forward(body):
     with warnings.catch_warnings():
         warnings.simplefilter("error", MotionImportWarning)

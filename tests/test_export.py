@@ -1,21 +1,26 @@
-"""Sequence files, per-frame OBJ/PLY, animated GLB, comparison videos and the display z-buffer."""
+"""Sequence files, per-frame OBJ/PLY, animated GLB, USD and Alembic caches, comparison videos and the display
+z-buffer."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import struct
+import sys
 
 import numpy as np
 import pytest
 import trimesh
 
 from skinfree.errors import SkinfreeError
-from skinfree.viz.export import export_glb, export_obj, export_ply, export_sequence
+from skinfree.cli import main
+from skinfree.viz.export import BLENDER_PYTHON_ENV, export_abc, export_glb, export_obj, export_ply, export_sequence, export_usd
 from skinfree.viz.sequence import GarmentSequence
 from skinfree.viz.video import render_comparison_frames, render_comparison_video
 from skinfree.viz.zbuffer import OrthoView, rasterize
 
 T = 6
+real_find_spec = importlib.util.find_spec
 
 
 def _wobble(t: int = T, with_gt: bool = True, with_body: bool = True, seed: int = 0) -> GarmentSequence:
@@ -178,6 +183,75 @@ def test_glb_animation_shows_one_frame_at_a_time(tmp_path):
     assert static == ["garment_0000"]
 
 
+# -- USD / Alembic caches ---------------------------------------------------------------------------------------
+def test_usd_roundtrip_through_pxr(tmp_path):
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom
+
+    seq = _wobble(t=7)
+    for name, head in (("s.usd", b"PXR-USDC"), ("s.usda", b"#usda 1.0")):
+        path = export_usd(seq, tmp_path / name, with_body=True)
+        assert path.read_bytes().startswith(head)  # the file's ending picks the encoding
+        stage = Usd.Stage.Open(str(path))
+        assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+        assert stage.GetTimeCodesPerSecond() == stage.GetFramesPerSecond() == 10.0
+        assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0.0, 6.0)
+        assert stage.GetDefaultPrim().GetPath() == "/sequence"
+        for part, verts, faces in (("garment", seq.vertices, seq.faces), ("body", seq.body_vertices, seq.body_faces)):
+            mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/sequence/{part}"))
+            points = mesh.GetPointsAttr()
+            assert points.GetTimeSamples() == [float(i) for i in range(7)]  # frame count
+            mid = np.asarray(points.Get(Usd.TimeCode(3)))
+            assert mid.shape == verts.shape[1:]  # vertex count
+            np.testing.assert_array_equal(mid[17], verts[3, 17])  # one vertex at a middle frame, float32 exact
+            np.testing.assert_array_equal(mid, verts[3])
+            np.testing.assert_array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3), faces)
+            assert set(mesh.GetFaceVertexCountsAttr().Get()) == {3}
+            lo, hi = np.asarray(mesh.GetExtentAttr().Get(Usd.TimeCode(3)))
+            np.testing.assert_allclose([lo, hi], [verts[3].min(0), verts[3].max(0)])
+    assert not Usd.Stage.Open(str(export_usd(seq, tmp_path / "g.usd"))).GetPrimAtPath("/sequence/body")
+    with pytest.raises(SkinfreeError, match="no body"):
+        export_usd(_wobble(with_body=False), tmp_path / "x.usd", with_body=True)
+
+
+def test_abc_roundtrip_through_blender(tmp_path, monkeypatch):
+    from blender_testutil import blender_check, blender_python
+
+    python = blender_python(monkeypatch)
+    seq = _wobble(t=7)
+    path = export_abc(seq, tmp_path / "s.abc")
+    assert path.read_bytes()[:5] == b"Ogawa"  # Alembic's current container
+    assert [p.name for p in tmp_path.iterdir()] == ["s.abc"]  # no temporaries left beside it
+    (report,) = blender_check(python, [("abc", path, ["garment", "body"])], seq.fps, 3, tmp_path)
+    garment = report["garment"]
+    assert report["range"] == [0, 6] and garment["objects"] == 1
+    assert garment["frames"] == 7 and garment["vertices"] == 162
+    np.testing.assert_allclose(garment["at_frame"][17], seq.vertices[3, 17], atol=1e-6)
+    np.testing.assert_allclose(garment["at_frame"], seq.vertices[3], atol=1e-6)
+    assert report["body"]["objects"] == 0  # not asked for
+
+
+def test_cache_without_its_extra(tmp_path, monkeypatch, capsys):
+    """A format whose extra is missing: one error line naming the pip install that adds it, exit 2."""
+    src = _wobble().save(tmp_path / "s.npz")
+    monkeypatch.setitem(sys.modules, "pxr", None)  # import pxr raises ImportError, as without usd-core
+    with pytest.raises(SkinfreeError, match=r"usd-core.*pip install 'skinfree\[usd\]'"):
+        export_sequence(src, "usd")
+    monkeypatch.delenv(BLENDER_PYTHON_ENV, raising=False)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "bpy" else real_find_spec(name, *a))
+    with pytest.raises(SkinfreeError, match=r"bpy.*pip install 'skinfree\[abc\]'"):
+        export_sequence(src, "abc")
+    for fmt, extra in (("usd", "usd"), ("abc", "abc")):
+        assert main(["export", str(src), "--format", fmt, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("error: ") and f"pip install 'skinfree[{extra}]'" in err
+        assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.npz"]  # nothing half-written
+    monkeypatch.setenv(BLENDER_PYTHON_ENV, str(tmp_path / "no-python"))
+    with pytest.raises(SkinfreeError, match=f"{BLENDER_PYTHON_ENV}=.*not an executable"):
+        export_sequence(src, "abc")
+
+
 # -- videos ----------------------------------------------------------------------------------------------------
 def test_gif_and_mp4_frame_counts(tmp_path):
     import imageio.v2 as imageio
@@ -271,6 +345,13 @@ def test_export_sequence(tmp_path):
         export_sequence(src, "fbx")
     with pytest.raises(SkinfreeError, match=r"does not end in \.glb"):
         export_sequence(src, "glb", tmp_path / "x.mp4")
+    with pytest.raises(SkinfreeError, match=r"does not end in \.usd or \.usdc or \.usda"):
+        export_sequence(src, "usd", tmp_path / "x.abc")
+    if importlib.util.find_spec("pxr") is not None:
+        (usd,) = export_sequence(src, "usd", progress=False)
+        assert usd == tmp_path / "run" / "pred.usd" and usd.exists()
+        (usda,) = export_sequence(src, "usd", tmp_path / "y.usda", fps=24)
+        assert b"timeCodesPerSecond = 24" in usda.read_bytes()
     with pytest.raises(SkinfreeError, match="does not exist"):
         export_sequence(tmp_path / "nope.npz", "glb")
     with pytest.raises(SkinfreeError, match="fps"):

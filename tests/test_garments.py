@@ -148,6 +148,7 @@ def test_drape_settles_on_the_body_and_keeps_the_sewn_shape(body, body_mesh):
     assert (signed_distance(d.vertices.astype(np.float64), body_mesh) > -0.002).mean() > 0.995
 
 
+@pytest.mark.slow
 def test_authored_usd_shirt_imports(body, body_mesh):
     """newton's sewn shirt (Apache-2.0, shipped in its package) through the importer: cm, y-up -> m, z-up."""
     from pathlib import Path

@@ -26,6 +26,7 @@ def cloth3d(tmp_path_factory):
     return root / "train", spec, body
 
 
+@pytest.mark.slow
 def test_cloth3d_imports_and_trains(tmp_path, cloth3d, capsys):
     src, spec, body = cloth3d
     out = tmp_path / "ds"

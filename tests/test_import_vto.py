@@ -42,6 +42,7 @@ def _import(src, spec, out, *extra):
     return main(["data", "import", "vto", str(src), "--body", spec, "--out", str(out), "--quiet", *extra])
 
 
+@pytest.mark.slow
 def test_import_train_evaluate(tmp_path, vto, capsys):
     src, spec, body = vto
     out = tmp_path / "ds"

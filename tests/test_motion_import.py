@@ -23,9 +23,14 @@ ACK = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
 
 
 def _import(spec, body, **kw):
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", MotionImportWarning)  # built-in clips import without warnings
-        return import_motion(spec, body, **kw)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MotionImportWarning)
+        out = import_motion(spec, body, **kw)
+    # built-in clips import without warnings but for the single-frame flips their files hold
+    # (131_01's right wrist at 1.97 s, 01_01's calibration T-pose in its first frame)
+    other = [str(w.message) for w in caught if "a flip in the file?" not in str(w.message)]
+    assert not other, other
+    return out
 
 
 def _walk_text() -> str:
@@ -100,6 +105,7 @@ def test_non_finite_channel_is_refused():
 
 
 @pytest.mark.parametrize("name", CLIPS)
+@pytest.mark.slow
 def test_cmu_clip_retargets_within_aim(body, name):
     clip, rep = _import(name, body, end=2.0)
     assert clip.bone_names == body.bone_names
@@ -110,14 +116,20 @@ def test_cmu_clip_retargets_within_aim(body, name):
     assert rep.median_deg <= 5.0 and max(rep.clearance.max_turn_deg.values()) <= 40.0
     assert min(rep.clearance.gap_after_mm.values()) >= 15.0, rep.clearance
     assert rep.format() == f"retarget error: median {rep.median_deg:.1f} deg, p95 {rep.p95_deg:.1f} deg"
-    # the required bones are all measured, the limbs by their literal source directions
-    for b in ("root", "upperleg01.L", "lowerleg01.R", "upperarm01.L", "lowerarm01.R", "spine03"):
+    # the required bones are all measured, the limbs by their literal source directions; the trunk, kept at
+    # anny's rest placement, in the literal figure only, beside its placement difference
+    for b in ("root", "upperleg01.L", "lowerleg01.R", "upperarm01.L", "lowerarm01.R"):
         assert b in rep.per_bone
+    assert "spine03" not in rep.per_bone and "spine03" in rep.raw_per_bone and rep.rest_offset_deg["spine03"] < 10
     for b in ("upperleg01.L", "lowerleg01.L"):
         assert rep.raw_per_bone[b][1] <= 1.0
-    # arms too, without the arm-clearance turn
+    # arms too, without the arm-clearance turn; and every knee and elbow bends in the source's plane
     for b in ("upperarm01.R", "lowerarm01.R", "upperarm01.L"):
         assert literal.raw_per_bone[b][1] <= 1.0
+    assert literal.twist_p95_deg <= 2.0, literal.format_bones()
+    assert set(literal.twist_per_bone) == {f"{b}.{s}" for b in ("upperleg01", "lowerleg01", "upperarm01",
+                                                                   "lowerarm01") for s in "LR"}
+    assert rep.format_twist() == f"twist error: median {rep.twist_median_deg:.1f} deg, p95 {rep.twist_p95_deg:.1f} deg"
     # knees bend as anny's knees do: a hinge about +x on lowerleg01.* (hip flexion is about -x)
     for side in "LR":
         knee = clip.poses[rep.ramp_frames:, body.bone_names.index(f"lowerleg01.{side}")]
@@ -129,6 +141,7 @@ def test_cmu_clip_retargets_within_aim(body, name):
     assert np.allclose(first[:2], 0) and abs(first[2]) < 0.05
 
 
+@pytest.mark.slow
 def test_frame0_is_anny_rest_and_ramp_is_smooth(body):
     clip, rep = _import("131_03_hop", body, end=1.0, ramp_s=0.5)
     out = body.forward(torch.as_tensor(clip.poses[:1]), torch.as_tensor(clip.root_translation[:1]))
@@ -144,6 +157,7 @@ def test_frame0_is_anny_rest_and_ramp_is_smooth(body):
 @pytest.mark.parametrize(
     "fps, ramp, frames", [(30, 0.5, 15 + 61), (60, 0.5, 30 + 121), (24, 0.25, 6 + 49), (30, 0, 61)]
 )
+@pytest.mark.slow
 def test_fps_resampling_frame_count(body, fps, ramp, frames):
     clip, rep = _import("131_01_walk", body, fps=fps, start=1.0, end=3.0, ramp_s=ramp)
     assert clip.num_frames == frames and clip.fps == fps and rep.ramp_frames == round(ramp * fps)
@@ -159,6 +173,7 @@ def test_resampling_interpolates_between_source_frames(body):
     assert np.abs(mid - lo).max() < 0.2  # in between, no jump
 
 
+@pytest.mark.slow
 def test_bone_names_accepted_instead_of_body(body):
     clip, _ = _import("131_01_walk", list(body.bone_names), end=1.0)
     assert clip.num_frames == 15 + 31
@@ -171,13 +186,19 @@ def test_bone_names_accepted_instead_of_body(body):
 
 def test_missing_required_joint_is_refused(body, tmp_path):
     p = _write(tmp_path, "noknee.bvh", _walk_text().replace("JOINT LeftKnee", "JOINT LeftKneeX"))
+    # no built-in map fits: each one's missing joints are named
+    with pytest.raises(SkinfreeError, match=r"no built-in joint map fits .*cmu_131 lacks LeftKnee; .*--map") as e:
+        import_motion(p, body, end=1.0)
+    assert "\n" not in str(e.value)
+    # a map named for it: the joint it lacks
     with pytest.raises(SkinfreeError, match=r"no joint 'LeftKnee'.*'lowerleg01.L'") as e:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            import_motion(p, body, end=1.0)
+            import_motion(p, body, end=1.0, map_path="cmu_131")
     assert "\n" not in str(e.value)
 
 
+@pytest.mark.slow
 def test_uncovered_joint_warns_and_continues(body, tmp_path):
     p = _write(tmp_path, "extra.bvh", _walk_text().replace("JOINT lhand", "JOINT lhandX"))
     with pytest.warns(MotionImportWarning, match="drive nothing: lhandX"):
@@ -185,6 +206,7 @@ def test_uncovered_joint_warns_and_continues(body, tmp_path):
     assert "lhandX" in rep.unmapped and rep.p95_deg <= 15
 
 
+@pytest.mark.slow
 def test_user_map_and_its_errors(body, tmp_path):
     src = builtin_mocap_path("131_01_walk").parent.parent / "maps" / "cmu_131.yaml"
     good = _write(tmp_path, "mine.yaml", src.read_text())
@@ -290,6 +312,7 @@ def test_amass_wrong_width_is_refused(body, tmp_path):
 # ---------------------------------------------------------------- saving, CLI
 
 
+@pytest.mark.slow
 def test_saved_clip_loads_and_keeps_its_report(body, tmp_path):
     clip, rep = _import("131_01_walk", body, end=1.0)
     p = save_imported(clip, rep, tmp_path / "walk.npz")
@@ -306,23 +329,31 @@ def _err_line(capsys) -> str:
     return err[0]
 
 
+@pytest.mark.slow
 def test_cli_import_info_preview(body, tmp_path, capsys):
     from skinfree.cli import main
 
     out = tmp_path / "walk.npz"
     assert main(["motion", "import", "131_01_walk", "--out", str(out), "--end", "2.0", "--fps", "30"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[-1].startswith("retarget error: median ") and lines[-1].endswith(" deg")
+    assert lines[-2].startswith("retarget error: median ") and lines[-2].endswith(" deg")
+    assert lines[-1].startswith("twist error: median ") and lines[-1].endswith(" deg")
     assert MotionClip.load(out).num_frames == 76
 
     assert main(["motion", "info", str(out)]) == 0
-    info = capsys.readouterr().out
+    got = capsys.readouterr()
+    info = got.out
     assert "frames: 76" in info and "fps: 30" in info and "131_01_walk.bvh" in info
     assert any(ln.startswith("retarget error: median ") for ln in info.splitlines())
+    assert any(ln.startswith("twist error: median ") for ln in info.splitlines())
+    assert "warning: 131_01_walk: joint 'RightWrist' (anny wrist.R) turns up to 107 deg in one frame" in got.err
 
-    assert main(["motion", "info", str(builtin_mocap_path("01_01_jumps"))]) == 0
-    info = capsys.readouterr().out
-    assert "frames: 688" in info and "cmu_motionbuilder" in info
+    # a mocap file is described, retargeted and measured
+    assert main(["motion", "info", str(builtin_mocap_path("01_01_jumps")), "--end", "1", "--arm-clearance", "0"]) == 0
+    got = capsys.readouterr()
+    info = got.out
+    assert "frames: 688" in info and "cmu_motionbuilder" in info and "twist error: median" in info
+    assert "'LeftForeArm' (anny lowerarm01.L) turns up to 175 deg in one frame at clip frames 15-16" in got.err
     assert main(["motion", "info", str(_amass(tmp_path))]) == 0
     assert "SMPL-H" in capsys.readouterr().out
 
@@ -331,6 +362,7 @@ def test_cli_import_info_preview(body, tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_cli_bad_input_exits_2_and_writes_nothing(body, tmp_path, capsys):
     from skinfree.cli import main
 
@@ -350,6 +382,7 @@ def test_cli_bad_input_exits_2_and_writes_nothing(body, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_predict_resolve_motion_accepts_mocap(body):
     from skinfree.pipeline.predict import resolve_motion
 
@@ -384,6 +417,7 @@ def test_ramp_runs_on_into_the_window_without_a_jump_in_speed(body):
     assert acc.max() < 6.0  # m/s^2 (the one-frame start was 30)
 
 
+@pytest.mark.slow
 def test_arm_clearance_opens_a_gap_between_forearm_and_hip(body):
     """On anny, CMU 131's left forearm lies 1 mm from the hip while walking; the clearance step turns the
     upper arm until the gap is open, leaving frame 0 at rest and the legs untouched."""

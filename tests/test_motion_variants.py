@@ -60,6 +60,7 @@ def _chamfer_mm(a: np.ndarray, b: np.ndarray) -> float:
     return 500.0 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
+@pytest.mark.slow
 def test_mirrored_clip_poses_anny_as_the_mirror_image(body):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MotionImportWarning)
@@ -144,6 +145,7 @@ def test_preset_records_and_digests_tell_variants_apart(tmp_path):
     assert len({base, plain_digest, Plan(p).digest()}) == 3
 
 
+@pytest.mark.slow
 def test_planned_mirror_clip_is_the_mirrored_import(body):
     p = get_preset("tiny")
     p.train_motions = ["humanoid3d_jump~mirror@0-0.5"]

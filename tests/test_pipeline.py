@@ -7,11 +7,13 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
+import pytest
 import trimesh
 
 REPO = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_demo_pipeline_tiny(tmp_path, tiny_dataset_dir):
     from skinfree.pipeline.demo import run_demo
 
@@ -38,6 +40,7 @@ def test_demo_pipeline_tiny(tmp_path, tiny_dataset_dir):
     assert r2["metrics"] == r["metrics"]
 
 
+@pytest.mark.slow
 def test_cli_help_for_every_command():
     for cmd in ("render", "train", "predict", "export", "evaluate", "demo", "baseline", "benchmark"):
         p = subprocess.run([sys.executable, "-m", "skinfree.cli", cmd, "--help"], capture_output=True, text=True,

@@ -26,7 +26,7 @@ def root(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def train(root):
-    return FrameImageDataset(root, "train", resolution=RES)
+    return FrameImageDataset(root, "train", image_size=RES)
 
 
 def _bary_combine(raster, values: np.ndarray, view: int) -> tuple[np.ndarray, np.ndarray]:
@@ -128,11 +128,11 @@ def test_cache_is_reused_and_invalidated(root, train, monkeypatch):
     calls = []
     orig = GarmentDataset.pose_body
     monkeypatch.setattr(GarmentDataset, "pose_body", lambda self, c: calls.append(c.clip_id) or orig(self, c))
-    again = FrameImageDataset(root, "train", resolution=RES)
+    again = FrameImageDataset(root, "train", image_size=RES)
     assert calls == []  # nothing posed or normalised again: read from render_cache
     for k in IMAGE_KEYS:
         assert torch.equal(again[2][k], first[k])
-    test = FrameImageDataset(root, "test", resolution=RES)
+    test = FrameImageDataset(root, "test", image_size=RES)
     assert calls == [test.clip_ids[0]] and len(test) == 3
     assert np.array_equal(test.encoding().lo, train.encoding().lo)  # one encoding for the dataset
     # a regenerated clip file invalidates its cached attributes
@@ -141,7 +141,7 @@ def test_cache_is_reused_and_invalidated(root, train, monkeypatch):
     z = dict(np.load(path))
     z["garment_vertices"] = z["garment_vertices"] + np.float32(0.001)
     np.savez_compressed(path, **z)
-    FrameImageDataset(root, "train", resolution=RES)
+    FrameImageDataset(root, "train", image_size=RES)
     assert cid in calls
     # pickles for DataLoader workers (clip memory maps are reopened, not copied)
     clone = pickle.loads(pickle.dumps(again))
@@ -154,23 +154,23 @@ def test_cache_is_reused_and_invalidated(root, train, monkeypatch):
 def test_bad_clips_give_one_line_errors(tmp_path, bad, msg):
     root = make_dataset(tmp_path / "ds", frames=2, bad=bad)
     with pytest.raises(SkinfreeError, match=msg) as e:
-        FrameImageDataset(root, "train", resolution=16)
+        FrameImageDataset(root, "train", image_size=16)
     assert "\n" not in str(e.value)
 
 
 def test_unknown_split_and_empty_selection(root):
     with pytest.raises(SkinfreeError, match="split"):
-        FrameImageDataset(root, "val", resolution=RES)
+        FrameImageDataset(root, "val", image_size=RES)
     with pytest.raises(SkinfreeError, match="no finished clips"):
-        FrameImageDataset(root, "train", resolution=RES, templates=["dress"])
+        FrameImageDataset(root, "train", image_size=RES, templates=["dress"])
     with pytest.raises(SkinfreeError, match="frames 0..2"):
-        FrameImageDataset(root, "train", resolution=RES).cache.frame_images(
+        FrameImageDataset(root, "train", image_size=RES).cache.frame_images(
             GarmentDataset(root).clip_ids("train")[0], 7)
 
 
 def test_real_tiny_dataset_images_decode_to_the_simulation(tiny_dataset):
     """On the generator's simulated t-shirt clips: target images are the normalised simulated garment."""
-    ds = FrameImageDataset(tiny_dataset.root, "train", resolution=64)
+    ds = FrameImageDataset(tiny_dataset.root, "train", image_size=64)
     cid, k = ds.index[len(ds) // 2]
     clip = tiny_dataset.load_clip(cid)
     out = tiny_dataset.pose_body(clip)

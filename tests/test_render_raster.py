@@ -145,7 +145,7 @@ def test_silhouette_inside_frame_and_cameras():
         assert np.allclose(c_uv, 64.0)
         again = Camera.from_dict(cam.to_dict())
         assert np.allclose(again.project(v)[0], uv)
-        half = cam.with_resolution(64)
+        half = cam.with_image_size(64)
         assert np.allclose(half.project(v)[0], uv / 2)
     # the body faces -y: the front camera sees the chest (+x of the body appears on the image right)
     assert front.project(np.array([0.1, 0, 0]))[0][0] > 64 > back.project(np.array([0.1, 0, 0]))[0][0]

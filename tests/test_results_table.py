@@ -1,4 +1,5 @@
-"""benchmarks/results_table.py: merging per-garment benchmark runs into one results document."""
+"""benchmarks/results_table.py: merging per-garment benchmark runs, laying out results files, and the generated
+tables of the README and docs/results.md."""
 
 import json
 import subprocess
@@ -48,3 +49,39 @@ def test_cli_writes_the_merge_with_the_previous_document(tmp_path):
     assert "| ours | **44.00** | **30.00** |" in r.stdout
     bad = subprocess.run([sys.executable, script, str(tmp_path / "missing.json")], capture_output=True, text=True)
     assert bad.returncode == 2 and "cannot read" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_layout_takes_whatever_methods_metrics_and_splits_the_document_holds():
+    from results_table import render
+
+    figs = {"rmse_mm": 10.0, "sted": 0.05, "normal_err_deg": 7.5, "wrinkle_ratio": 0.8, "new_metric": 3.0}
+    doc = {"methods": {"gcn3d": {"skirt": dict(figs, rmse_mm=30.0)}, "ours": {"skirt": figs, "dress": figs},
+                       "mystery": {"dress": {"rmse_mm": 12.0}}},
+           "validation": {"methods": {"base_only": {"dress": {"rmse_mm": 9.0}}, "ours": {"dress": {"rmse_mm": 8.0}}}}}
+    out = render(doc)
+    assert "*held-out test clips:*" in out and "*validation clips:*" in out
+    test, val = out.split("*validation clips:*")
+    rmse = test.split("\n\n")[1].splitlines()  # the first metric table after the section caption
+    assert rmse[0] == "| RMSE (mm) | dress | skirt |"
+    assert rmse[2] == "| skinfree (ours) | **10.00** | **10.00** |"  # known methods first, in their order
+    assert rmse[3] == "| 3D GCN | — | 30.00 |" and rmse[4] == "| mystery | 12.00 | — |"  # unknown: by key, last
+    for title in ("| normal error (°) |", "| wrinkle ratio |", "| new_metric |"):  # unknown metric: by its key
+        assert title in test
+    assert "| ridge base alone (no network) | 9.00 |" in val and "| skinfree (ours) | **8.00** |" in val
+    wide = render(doc, {"metrics": ["rmse_mm", "sted"], "layout": "wide", "sections": ["test"]}).splitlines()
+    assert wide[0] == "| Method | dress RMSE | skirt RMSE | dress STED | skirt STED |" and "validation" not in wide
+
+
+def test_generated_tables_of_the_readme_and_results_page_match_their_json():
+    """README.md and docs/results.md hold exactly what benchmarks/results_table.py makes of docs/results/*.json
+    (after a change of the figures: ``python benchmarks/results_table.py --update-readme``)."""
+    from results_table import region_body, region_text, regions
+
+    found = {}
+    for doc in ("README.md", "docs/results.md"):
+        text = (REPO / doc).read_text()
+        for name, opts, body in regions(text):
+            assert body == region_body(region_text(name, opts)), f"{doc}: stale table {name!r} ({opts})"
+            found.setdefault(doc, []).append(name)
+    assert "benchmark" in found.get("README.md", []), "the README's benchmark table has no generated region"
+    assert {"benchmark", "demo", "speed", "realism"} <= set(found.get("docs/results.md", []))

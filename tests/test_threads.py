@@ -46,6 +46,7 @@ def test_commands_honour_threads(cmd, tmp_path):
     assert main(args + ["--threads", "0"]) == 2
 
 
+@pytest.mark.slow
 def test_demo_and_benchmark_honour_threads(tmp_path, monkeypatch):
     seen = {}
 

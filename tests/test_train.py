@@ -33,6 +33,7 @@ def weights(run, m="pos"):
     return load_model_state(run / m / "model.safetensors")[0]
 
 
+@pytest.mark.slow
 def test_training_beats_copy_baseline_on_two_garments(tmp_path):
     cfg = tiny("iterations=120", "val_every=120", "ckpt_every=120", "optim.lr=3e-3")
     garments = ("shirt", "skirt")
@@ -95,6 +96,7 @@ train(make_train_config(None, sys.argv[2:]), SyntheticFrames(12, 16), None, sys.
 """
 
 
+@pytest.mark.slow
 def test_sigkill_and_resume_matches_uninterrupted(tmp_path):
     import subprocess
     import sys
@@ -515,41 +517,7 @@ def test_kernel_base_with_history_tells_a_swing_from_a_pose():
             tiny("model.base=ridge", *bad)
 
 
-def test_linear_history_extrapolates_a_swing_faster_than_any_in_training():
-    # the garment's offset is linear in the body's speed; the test motion is twice as fast as training, where the
-    # Gaussian part has faded and only a linear part that reads the change since the lag can follow it
-    from skinfree.model.linear_base import RidgeBase
-
-    g = torch.Generator().manual_seed(1)
-    t = 240
-    pose = torch.sin(torch.cumsum(torch.cat([torch.full((180,), 0.08), torch.full((60,), 0.16)]), 0))
-    body, mask, vel, history = _swinging_body(pose, g)
-    swing = torch.randn(1, *body.shape[1:], generator=g) * 0.3
-    target = (0.4 + 0.1 * pose.view(t, 1, 1, 1, 1) + swing * vel.view(t, 1, 1, 1, 1)) * mask
-    on = mask.expand_as(body[0]) > 0
-
-    def test_error(base):
-        base.fit("skirt", body[:180], target[:180], mask, history=history[:180])
-        return float((base(["skirt"] * 60, body[180:], history[180:]) - target[180:]).abs()[:, on].mean())
-
-    gauss_only = test_error(RidgeBase(3, 1e-3, kernel=0.3, history=(2,)))
-    linear = RidgeBase(3, 1e-3, kernel=0.3, history=(2,), linear_history=3.0)
-    assert test_error(linear) < 0.2 * gauss_only
-    assert linear.skirt__weight.shape[0] == 6  # current components and their change since 2 frames before
-    state = linear.state_dict()
-    again = RidgeBase(3, 1e-3, kernel=0.3)  # the weight comes with the fitted buffers
-    again.prepare(state, "")
-    again.load_state_dict(state)
-    torch.testing.assert_close(again(["skirt"] * 60, body[180:], history[180:]),
-                               linear(["skirt"] * 60, body[180:], history[180:]))
-    zero = RidgeBase(3, 1e-3, kernel=0.3, history=(2,), linear_history=0.0)
-    assert abs(test_error(zero) - gauss_only) < 1e-6 and "skirt__linear_lag_weight" not in zero.state_dict()
-    with pytest.raises(SkinfreeError, match=">= 0"):
-        RidgeBase(3, 1e-3, linear_history=-1.0)
-    with pytest.raises(SkinfreeError, match="base_history_linear must be >= 0"):
-        tiny("model.base=ridge", "model.base_kernel=1", "model.base_history=[3]", "model.base_history_linear=-1")
-
-
+@pytest.mark.slow
 def test_a_run_with_history_predicts_clips_the_same_in_any_batch_size(tiny_dataset_dir, tmp_path):
     from skinfree.data.dataset import GarmentDataset
     from skinfree.fusion.predict import GarmentPredictor
@@ -638,7 +606,7 @@ def test_a_run_on_the_garments_bones_trains_and_its_weight_image_is_the_garments
     from skinfree.render.image_dataset import RenderCache
     from skinfree.train import train_run
 
-    cache = RenderCache(tiny_dataset_dir, resolution=16)
+    cache = RenderCache(tiny_dataset_dir, image_size=16)
     tpl = cache.dataset.template_names[0]
     shape = np.asarray(next(iter(cache.dataset.manifest["body_shapes"].values())), np.float32)
     w = cache.garment_bone_weight(tpl, shape)
@@ -661,69 +629,3 @@ def test_a_run_on_the_garments_bones_trains_and_its_weight_image_is_the_garments
     run = train_run(tmp_path / "run", tiny_dataset_dir, None, over, resume=False, modality="pos")
     models, saved = load_run(run)
     assert saved.model.base_garment_bones and models["pos"].ridge.garments == [tpl]
-
-
-def test_side_kernels_predict_a_new_combination_of_two_known_limb_poses(tiny_dataset_dir, tmp_path):
-    """``model.base_side_kernel``: the Gaussian part adds one kernel per body side. Trained on frames whose two
-    'legs' swing together, the additive kernel predicts frames where they swing apart (each leg's pose seen in
-    training, their combination not) far better than the whole-body Gaussian; it needs its weight images, is
-    inert at weight 0, saves and loads, and a run with it trains on a rendered dataset."""
-    from skinfree.body.skinning import bone_side
-    from skinfree.model.linear_base import RidgeBase
-    from skinfree.render.image_dataset import RenderCache
-    from skinfree.train import train_run
-
-    g = torch.Generator().manual_seed(0)
-    t, shape = 160, (1, 3, 8, 8)
-    left = torch.rand(t, generator=g) * 2 - 1
-    right = torch.where(torch.arange(t) < 120, left + 0.3 * torch.randn(t, generator=g), -left)  # test: apart
-    body = torch.zeros(t, *shape)
-    body[..., 2:6, 1:4] = 0.5 + 0.1 * left.view(t, 1, 1, 1, 1)
-    body[..., 2:6, 4:7] = 0.5 + 0.1 * right.view(t, 1, 1, 1, 1)
-    mask = torch.zeros(1, 1, 8, 8)
-    mask[..., 1:7, 1:7] = 1
-    # each leg folds the garment by the square of its own pose: additive, and not linear in the pose
-    target = (0.4 + 0.05 * (left ** 2 + right ** 2).view(t, 1, 1, 1, 1) * torch.linspace(-1, 1, 8)).expand(
-        t, *shape) * mask
-    sides = torch.zeros(2, 1, 1, 8, 8)
-    sides[0, ..., :4], sides[1, ..., 4:] = 1, 1
-    on = mask.expand_as(body[0]) > 0
-    err = {}
-    for name, beta in (("whole", 0.0), ("sides", 1.0)):
-        rb = RidgeBase(4, 1e-3, kernel=3.0, side_kernel=beta, side_components=2)
-        rb.fit("shirt", body[:120], target[:120], mask, side_weight=sides if beta else None)
-        err[name] = float((rb(["shirt"] * 40, body[120:]) - target[120:]).abs()[:, on].mean())
-    assert err["sides"] < 0.5 * err["whole"]
-    assert rb.shirt__side_basis.shape[0] == 2 and rb.shirt__side_points.shape == (2, 120, 2)
-    state = rb.state_dict()
-    again = RidgeBase(4, 1e-3, kernel=3.0, side_kernel=1.0)
-    again.prepare(state, "")
-    again.load_state_dict(state)
-    torch.testing.assert_close(again(["shirt"] * 40, body[120:]), rb(["shirt"] * 40, body[120:]))
-    off = RidgeBase(4, 1e-3, kernel=3.0)
-    off.fit("shirt", body[:120], target[:120], mask)
-    zero = RidgeBase(4, 1e-3, kernel=3.0, side_kernel=0.0)
-    zero.fit("shirt", body[:120], target[:120], mask, side_weight=sides)  # weight 0: the images are not used
-    torch.testing.assert_close(zero(["shirt"] * 40, body[120:]), off(["shirt"] * 40, body[120:]))
-    with pytest.raises(SkinfreeError, match="needs their weight images"):
-        RidgeBase(4, 1e-3, kernel=3.0, side_kernel=1.0).fit("shirt", body[:120], target[:120], mask)
-    with pytest.raises(SkinfreeError, match="base_side_kernel must be >= 0"):
-        tiny("model.base_side_kernel=-1")
-    assert not RidgeBase(4, 1e-3, kernel=3.0, side_kernel=1.0).for_modality("nrm").uses_sides()
-    assert [bone_side(n) for n in ("upperleg01.L", "foot.R", "left_knee", "R_Hip", "spine01", "neck")] == \
-        [0, 1, 0, 1, -1, -1]
-
-    cache = RenderCache(tiny_dataset_dir, resolution=16)
-    tpl = cache.dataset.template_names[0]
-    bshape = np.asarray(next(iter(cache.dataset.manifest["body_shapes"].values())), np.float32)
-    sw = cache.side_bone_weight(tpl, bshape, garment_only=False)
-    body_mask = cache.body_renderer(tpl, bshape).mask
-    assert sw.shape == (2, *body_mask.shape) and float(sw[:, body_mask < 0.5].abs().max()) == 0
-    assert float(sw.sum(0).max()) <= 1 + 1e-5 and float(sw[0].max()) > 0.99 and float(sw[1].max()) > 0.99
-    over = TINY + ["iterations=2", "val_every=2", "ckpt_every=2", "data.val_max_frames=4", "model.base=ridge",
-                   "model.base_components=4", "model.base_anchor=true", "model.base_kernel=3",
-                   "model.base_side_kernel=1", "model.base_side_components=3"]
-    run = train_run(tmp_path / "run", tiny_dataset_dir, None, over, resume=False, modality="pos")
-    models, saved = load_run(run)
-    assert saved.model.base_side_kernel == 1 and models["pos"].ridge.has(tpl)
-    assert getattr(models["pos"].ridge, f"{tpl}__side_basis").shape[-1] == 3

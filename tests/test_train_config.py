@@ -81,7 +81,7 @@ def test_identity_leaves_out_added_keys_at_their_old_value():
     assert identity_dict(make_train_config("cpu", ["model.refine.cross_pos=true"]))["model"]["refine"]["cross_pos"]
 
 
-#: The settings of a run's identity when the benchmark's models were trained (session 7). A setting added since
+#: The settings of a run's identity when the benchmark's models were first trained. A setting added since
 #: must go into ADDED_KEYS with the value every earlier run had, or all trained image baselines look stale.
 _RECORDED_KEYS = {
     "batch_size", "ckpt_every", "data.cache", "data.num_workers", "data.templates", "data.train_max_frames",
@@ -178,3 +178,37 @@ def test_the_image_size_is_a_render_setting_and_old_runs_still_read(tmp_path):
         make_train_config(y)
     with pytest.raises(SkinfreeError, match="render.fov_deg must be in"):
         make_train_config("cpu", ["render.fov_deg=0"])
+
+
+def test_a_removed_setting_reads_at_its_old_default_and_is_refused_at_any_other(tmp_path):
+    # runs and files written before a setting was removed hold it at its default: they read (with a warning) as
+    # the config they were, keep their identity, and a benchmark does not judge their models stale; a value that
+    # asks for the removed behaviour is refused in one line naming the release
+    from skinfree.config import config_from_dict, save_config
+    from skinfree.pipeline.benchmark import METHODS, BenchmarkConfig, _stale_settings
+    from skinfree.train.config import REMOVED_IN, config_differences, identity_dict
+
+    now = make_train_config("cpu")
+    saved = config_to_dict(now)
+    saved["model"].update(base_history_linear=0.0, base_side_kernel=0.0, base_side_components=32)
+    with pytest.warns(UserWarning, match=f"was removed in skinfree {REMOVED_IN}") as caught:
+        old = config_from_dict(TrainConfig, saved)
+    assert sorted(str(w.message).split()[1] for w in caught) == [
+        "model.base_history_linear", "model.base_side_components", "model.base_side_kernel"]
+    assert old == now and identity_dict(old) == identity_dict(now) and config_differences(old, now) == []
+    run = tmp_path / "models" / "tshirt" / "ours"
+    run.mkdir(parents=True)
+    save_config(make_train_config("cpu", ["data.templates=[tshirt]"]), run / "config.json")  # as the benchmark ran it
+    (run / "config.json").write_text((run / "config.json").read_text().replace(
+        '"base_components"', '"base_side_kernel": 0.0, "base_side_components": 32, "base_components"'))
+    cfg = BenchmarkConfig(data=str(tmp_path / "data"), methods=["ours"], iterations=None)
+    with pytest.warns(UserWarning, match="removed"):
+        assert _stale_settings(METHODS["ours"], "tshirt", run, cfg) == []
+    y = tmp_path / "old.yaml"
+    y.write_text("model:\n  base_history_linear: 0\n")
+    with pytest.warns(UserWarning, match="model.base_history_linear was removed"):
+        assert make_train_config(y) == now
+    for bad in (["model.base_side_kernel=1"], ["model.base_side_components=3"], ["model.base_history_linear=3"]):
+        with pytest.raises(SkinfreeError, match=f"removed in skinfree {REMOVED_IN}") as e:
+            make_train_config("cpu", bad)
+        assert bad[0].split("=")[0] in str(e.value) and "\n" not in str(e.value)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from skinfree.train import make_train_config, train
@@ -35,6 +36,7 @@ OVERRIDES = ["render.image_size=16", "model.encoder.patch_size=4", "model.encode
              "model.base_garment_bones=false"]  # SyntheticFrames has no body skinning to weigh by
 
 
+@pytest.mark.slow
 def test_torchrun_two_processes_match_one(tmp_path):
     script = tmp_path / "job.py"
     script.write_text(SCRIPT)

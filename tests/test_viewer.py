@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -13,6 +14,7 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any, Iterator
 
 import numpy as np
 import pytest
@@ -26,16 +28,17 @@ REPO = Path(__file__).resolve().parent.parent
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 T = 4
+WALK = 0.4
 
 
 def _sequences() -> tuple[GarmentSequence, GarmentSequence]:
-    """A small 'garment' (icosphere, 162 vertices) over T frames with ground truth and a box 'body'; and a
-    compare sequence further from the truth."""
+    """A small 'garment' (icosphere, 162 vertices) over T frames with ground truth and a box 'body' that walk
+    towards the camera (-y, WALK metres a frame); and a compare sequence further from the truth."""
     m = trimesh.creation.icosphere(subdivisions=2, radius=0.2)
-    v = np.stack([m.vertices + [0.0, 0.0, 1.2 + 0.03 * t] for t in range(T)]).astype(np.float32)
+    v = np.stack([m.vertices + [0.0, -WALK * t, 1.2 + 0.03 * t] for t in range(T)]).astype(np.float32)
     gt = v + np.random.default_rng(0).normal(0.0, 0.004, v.shape).astype(np.float32)
     box = trimesh.creation.box(extents=(0.3, 0.2, 0.9))
-    bv = np.stack([box.vertices + [0.0, 0.0, 0.75 + 0.03 * t] for t in range(T)]).astype(np.float32)
+    bv = np.stack([box.vertices + [0.0, -WALK * t, 0.75 + 0.03 * t] for t in range(T)]).astype(np.float32)
     ours = GarmentSequence(v, m.faces, 30.0, gt, bv, box.faces, name="ours")
     other = GarmentSequence(gt + (gt - gt.mean(1, keepdims=True)) * 0.08, m.faces, 30.0, gt, name="baseline")
     return ours, other
@@ -54,10 +57,10 @@ def _one_line(e: pytest.ExceptionInfo) -> str:
     return msg
 
 
-def _screenshot(url: str, timeout: float = 60.0) -> np.ndarray:
-    """(H, W, 3) uint8 screenshot of ``url`` in headless Chromium (software WebGL), taken once the 3D view
-    shows saturated (garment / error) colours or at ``timeout``."""
-    from PIL import Image
+@contextlib.contextmanager
+def _browser(url: str, timeout: float = 60.0) -> Iterator[Any]:
+    """Headless Chromium (software WebGL) showing ``url``, handed over once the 3D view shows saturated
+    (garment / error) colours or at ``timeout``."""
     from selenium import webdriver
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
@@ -76,13 +79,72 @@ def _screenshot(url: str, timeout: float = 60.0) -> np.ndarray:
         driver.get(url)
         WebDriverWait(driver, timeout).until(lambda d: d.find_elements(By.TAG_NAME, "canvas"))
         end = time.monotonic() + timeout
-        while True:
-            img = np.asarray(Image.open(io.BytesIO(driver.get_screenshot_as_png())).convert("RGB"))
-            if _saturated_fraction(_scene_region(img)) > 0.01 or time.monotonic() > end:
-                return img
+        while _saturated_fraction(_scene_region(_grab(driver))) <= 0.01 and time.monotonic() < end:
             time.sleep(0.5)
+        yield driver
     finally:
         driver.quit()
+
+
+def _grab(driver) -> np.ndarray:
+    """(H, W, 3) uint8 screenshot of the page."""
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(driver.get_screenshot_as_png())).convert("RGB"))
+
+
+def _settled(driver, timeout: float = 30.0) -> np.ndarray:
+    """A screenshot once two in a row are the same (the meshes and their shadows have all arrived)."""
+    last, end = _grab(driver), time.monotonic() + timeout
+    while time.monotonic() < end:
+        time.sleep(0.5)
+        img = _grab(driver)
+        if not _changes(img, last).any():
+            return img
+        last = img
+    return last
+
+
+def _changes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(H, W) pixels that differ between two screenshots, outside viser's control panel (right) and its
+    software-rendering notice (top left), which are no part of the 3D view."""
+    h, w = a.shape[:2]
+    diff = np.abs(a.astype(np.int16) - b.astype(np.int16)).max(-1) > 40
+    diff[:, int(0.7 * w) :] = False
+    diff[: int(0.2 * h), : int(0.27 * w)] = False
+    return diff
+
+
+def _drawn_at(driver, handles: list, timeout: float = 60.0) -> np.ndarray:
+    """The (W,) screen columns (x pixels) where ``handles`` are drawn: what vanishes when they are hidden.
+    Their visibility is given back, and the page waited for until it shows them again."""
+
+    def wait(before: np.ndarray, until) -> np.ndarray:
+        end = time.monotonic() + timeout
+        while True:
+            diff = _changes(_grab(driver), before)
+            if until(diff) or time.monotonic() > end:
+                return diff
+            time.sleep(0.3)
+
+    before = _settled(driver)
+    was = [h.visible for h in handles]
+    for h in handles:
+        h.visible = False
+    try:
+        gone = wait(before, lambda d: d.sum() > 20)
+    finally:
+        for h, v in zip(handles, was):
+            h.visible = v
+    left = wait(before, lambda d: d.sum() <= 5).sum()
+    assert left <= 5, f"{left} pixels still differ after the hidden nodes were shown again"
+    return gone.any(axis=0)
+
+
+def _screenshot(url: str, timeout: float = 60.0) -> np.ndarray:
+    """(H, W, 3) uint8 screenshot of ``url`` in headless Chromium, taken as :func:`_browser` hands it over."""
+    with _browser(url, timeout) as driver:
+        return _grab(driver)
 
 
 def _scene_region(img: np.ndarray) -> np.ndarray:
@@ -98,6 +160,7 @@ def _saturated_fraction(img: np.ndarray) -> float:
     return float(np.mean(rgb.max(-1) - rgb.min(-1) > 80))
 
 
+@pytest.mark.slow
 def test_viewer_scene_and_headless_chromium():
     if not (os.path.exists(CHROMIUM) and os.path.exists(CHROMEDRIVER)):
         why = "needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver)"
@@ -137,12 +200,33 @@ def test_viewer_scene_and_headless_chromium():
         time.sleep(0.3)
         viewer.pause()
         assert viewer.frame in range(T)
-        viewer.set_frame(0)
+        # each column's label stands over its garment and follows it as it walks
+        for t in (T - 1, 0):
+            viewer.set_frame(t)
+            for key, c in zip(("ground_truth", "prediction", "compare_1"), viewer.columns):
+                x, y, _ = nodes[f"/{key}/label"].position
+                mid = (c.vertices[t].min(0) + c.vertices[t].max(0)) / 2
+                np.testing.assert_allclose((x, y), mid[:2], atol=1e-6)
 
-        img = _screenshot(viewer.url)
-        region = _scene_region(img)
-        assert img.std() > 10 and len(np.unique(img.reshape(-1, 3), axis=0)) > 50, "blank page"
-        assert _saturated_fraction(region) > 0.01, "the 3D view shows no garment"
+        with _browser(viewer.url) as driver:
+            img = _grab(driver)
+            region = _scene_region(img)
+            assert img.std() > 10 and len(np.unique(img.reshape(-1, 3), axis=0)) > 50, "blank page"
+            assert _saturated_fraction(region) > 0.01, "the 3D view shows no garment"
+            # where the page draws each label and each column (hidden one at a time, what vanishes): every
+            # label's middle lies within its own column, left to right as the columns are
+            spans, label_x = [], []
+            for key in ("ground_truth", "prediction", "compare_1"):
+                meshes = [nodes[n] for n in (f"/{key}/garment", f"/{key}/error", f"/{key}/body") if n in nodes]
+                cols = np.flatnonzero(_drawn_at(driver, meshes))
+                assert len(cols), f"column {key} is not drawn"
+                spans.append((int(cols.min()), int(cols.max())))
+                xs = np.flatnonzero(_drawn_at(driver, [nodes[f"/{key}/label"]]))
+                assert len(xs), f"the label of {key} is not drawn"
+                label_x.append(float(xs.min() + xs.max()) / 2)
+            assert label_x == sorted(label_x) and min(np.diff(label_x)) > 20, (label_x, spans)
+            for (lo, hi), x, key in zip(spans, label_x, ("ground_truth", "prediction", "compare_1")):
+                assert lo <= x <= hi, f"the label of {key} is drawn at x={x:.0f}, its column spans {lo}..{hi}"
     finally:
         viewer.close()
 
@@ -224,11 +308,11 @@ def test_evaluation_folder(tmp_path, monkeypatch):
     """An evaluation (metrics.json + cached predictions): ground truth and body from the dataset clip, ours
     beside the clip's best baseline; a demo folder holding it in report/ and one cached prediction work too."""
     from skinfree.eval.methods import prediction_path
-    from skinfree.viz import viewer as viewer_mod
+    from skinfree.viz import viewer_inputs
 
     ours, other = _sequences()
     clip = GarmentSequence(ours.gt_vertices, ours.faces, 30.0, None, ours.body_vertices, ours.body_faces, name="c1")
-    monkeypatch.setattr(viewer_mod, "clip_sequence", lambda data, cid: clip)
+    monkeypatch.setattr(viewer_inputs, "clip_sequence", lambda data, cid: clip)
     data = tmp_path / "demo" / "data"
     data.mkdir(parents=True)
     (data / "manifest.json").write_text("{}")
@@ -285,6 +369,7 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
         s.close()
 
 
+@pytest.mark.slow
 def test_cli_serves_until_ctrl_c(tmp_path):
     a = _sequences()[0].save(tmp_path / "a.npz")
     # faulthandler: a server that does not stop is aborted below and shows where each thread was

@@ -11,6 +11,7 @@ import copy
 import dataclasses
 import os
 import types
+import warnings
 from pathlib import Path
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
@@ -125,6 +126,25 @@ def _moved(cls: Any) -> dict[str, str]:
     return dict(getattr(cls, "MOVED_KEYS", {}))
 
 
+def _removed(cls: Any) -> dict[str, tuple[Any, str]]:
+    """``cls.REMOVED_KEYS``: dotted key -> (the value it had unless set, the release that removed it)."""
+    return dict(getattr(cls, "REMOVED_KEYS", {}))
+
+
+def _drop_removed(cls: Any, data: dict, where: str) -> None:
+    """Take the settings ``cls.REMOVED_KEYS`` names out of ``data``: at their old default they changed nothing
+    and are ignored with a warning; any other value asked for something that no longer exists."""
+    for key, (default, release) in _removed(cls).items():
+        found, value = _pop_key(data, key)
+        if not found:
+            continue
+        if value != default:
+            raise SkinfreeError(f"{where}: {key}={value!r} cannot be set, the setting was removed in skinfree "
+                                f"{release} (only its default {default!r} is left)")
+        warnings.warn(f"{where}: {key} was removed in skinfree {release}; its value {value!r}, the default, "
+                      "is ignored", stacklevel=2)
+
+
 def _pop_key(data: dict, key: str) -> tuple[bool, Any]:
     *path, last = key.split(".")
     for p in path:
@@ -136,12 +156,16 @@ def _pop_key(data: dict, key: str) -> tuple[bool, Any]:
 
 def move_keys(cls: Any, data: dict, where: str = "config", *, back: bool = False) -> dict:
     """A copy of nested dict ``data`` with the settings ``cls.MOVED_KEYS`` names under their new keys (``back``:
-    under their old keys, the layout earlier runs were recorded in).
+    under their old keys, the layout earlier runs were recorded in) and, unless ``back``, without the removed
+    settings of ``cls.REMOVED_KEYS`` (a warning where they hold their old default).
 
     Raises:
-        SkinfreeError: ``data`` holds a setting under both its old and its new key.
+        SkinfreeError: ``data`` holds a setting under both its old and its new key, or a removed setting at
+            another value than its old default.
     """
     data = copy.deepcopy(data)
+    if not back:
+        _drop_removed(cls, data, where)
     for old, new in _moved(cls).items():
         if back:
             old, new = new, old

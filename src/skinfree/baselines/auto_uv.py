@@ -154,7 +154,7 @@ class AutoUVBaseline(ImageBaseline):
             self.uv_garment = uv_raster_from_buffers(self.buffers, "uvg")
             self.uv_body = uv_raster_from_buffers(self.buffers, "uvb")
         else:
-            size = self.cache.resolution
+            size = self.cache.image_size
             tv = self.cache.template_vertices(template)
             self.uv_garment = build_uv_raster(tv, self.template.faces, len(tv), None, size, name=f"garment {template!r}")
             shape = self.template.body_shape

@@ -17,7 +17,6 @@ from torch import nn
 
 from skinfree.baselines.store import (config_digest, is_trained, load_train_state, read_baseline, resolve_config,
                                      save_baseline, save_train_state)
-from skinfree.body import get_body
 from skinfree.body.base import BodyModel, BodyOutput
 from skinfree.config import config_from_dict, config_to_dict
 from skinfree.data.dataset import GarmentDataset
@@ -44,11 +43,6 @@ class PreparedClip:
     body_shape: np.ndarray
     garment: np.ndarray
     body: BodyOutput
-
-
-def dataset_body(dataset: GarmentDataset) -> BodyModel:
-    """The body model a dataset was simulated with."""
-    return get_body(dataset.manifest.get("body", "anny"))
 
 
 def prepare_clips(dataset: GarmentDataset, template: str, split: str | None = "train",

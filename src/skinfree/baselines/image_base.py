@@ -25,7 +25,6 @@ import torch
 from skinfree.baselines.common import (
     TorchBaseline,
     check_motion,
-    dataset_body,
     prepare_clips,
     template_buffers,
     template_from_buffers,
@@ -167,7 +166,7 @@ class ImageBaseline(TorchBaseline):
         # vouching for networks that are half-overwritten.
         (out_dir / "baseline.json").unlink(missing_ok=True)
         self.config = cfg
-        self.body, self.template = dataset_body(dataset), dataset.template(template)
+        self.body, self.template = dataset.body(), dataset.template(template)
         self._open_cache(dataset, tcfg.render.image_size, tcfg.render.fov_deg, tcfg.render.margin, None)
         self._prepare(dataset, template)
         self._clips = {c.clip_id: c for c in clips}

@@ -25,8 +25,8 @@ import torch
 from torch import nn
 
 from skinfree.baselines.common import (MLP, PreparedClip, RegressorConfig, Standardizer, TorchBaseline, check_motion,
-                                       dataset_body, shapes_vary, template_buffers, template_from_buffers,
-                                       template_meta, template_shape, train_adam)
+                                       shapes_vary, template_buffers, template_from_buffers, template_meta,
+                                       template_shape, train_adam)
 from skinfree.baselines.store import clear_train_state
 from skinfree.body import get_body
 from skinfree.body.skinning import (blend_transforms, garment_bones, inverse_lbs, lbs, nearest_skinning_weights,
@@ -146,7 +146,7 @@ class LBSBaseline(TorchBaseline):
 
     def _train(self, dataset: GarmentDataset, template: str, cfg: LBSConfig, clips: list[PreparedClip],
                digest: str, out_dir: Path, progress: bool) -> None:
-        body = dataset_body(dataset)
+        body = dataset.body()
         tpl = dataset.template(template)
         sk = SkinnedGarment(body, tpl)
         use_shape = shapes_vary(clips) if cfg.use_shape is None else cfg.use_shape

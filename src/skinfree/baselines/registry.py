@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -38,27 +39,43 @@ class Baseline(Protocol):
         ...
 
 
-# name -> "module:Class" (imported on demand: the image baselines pull in timm and the renderer)
-_REGISTRY: dict[str, str] = {
-    "lbs": "skinfree.baselines.lbs:LBSBaseline",
-    "mlp3d": "skinfree.baselines.regress3d:MLP3DBaseline",
-    "gcn3d": "skinfree.baselines.regress3d:GCN3DBaseline",
-    "it_lbs": "skinfree.baselines.image_lbs:ITLBSBaseline",
-    "lbs_it": "skinfree.baselines.image_lbs:LBSITBaseline",
-    "auto_uv": "skinfree.baselines.auto_uv:AutoUVBaseline",
+@dataclass(frozen=True)
+class BaselineInfo:
+    """A registered baseline.
+
+    Attributes:
+        target: ``"module:Class"`` of its class, imported on demand (the image baselines pull in timm and the
+            renderer).
+        label: its name in tables and reports.
+        networks: image-transfer networks it trains (0: none; weighs its cost in the benchmark).
+    """
+
+    target: str
+    label: str
+    networks: int = 0
+
+
+#: Every baseline by name, in the order tables list them: the one list of their names.
+BASELINES: dict[str, BaselineInfo] = {
+    "lbs": BaselineInfo("skinfree.baselines.lbs:LBSBaseline", "LBS + displacement"),
+    "mlp3d": BaselineInfo("skinfree.baselines.regress3d:MLP3DBaseline", "3D MLP"),
+    "gcn3d": BaselineInfo("skinfree.baselines.regress3d:GCN3DBaseline", "3D GCN"),
+    "it_lbs": BaselineInfo("skinfree.baselines.image_lbs:ITLBSBaseline", "IT + LBS", networks=2),
+    "lbs_it": BaselineInfo("skinfree.baselines.image_lbs:LBSITBaseline", "LBS + IT", networks=2),
+    "auto_uv": BaselineInfo("skinfree.baselines.auto_uv:AutoUVBaseline", "Auto-UV", networks=2),
 }
 
 
 def baseline_names() -> list[str]:
-    """Names accepted by :func:`get_baseline`."""
-    return list(_REGISTRY)
+    """Names accepted by :func:`get_baseline` (the keys of :data:`BASELINES`)."""
+    return list(BASELINES)
 
 
 def get_baseline(name: str) -> type:
     """The baseline class called ``name`` (see :func:`baseline_names`)."""
-    if name not in _REGISTRY:
-        raise SkinfreeError(f"unknown baseline {name!r} (available: {', '.join(_REGISTRY)})")
-    mod, cls = _REGISTRY[name].split(":")
+    if name not in BASELINES:
+        raise SkinfreeError(f"unknown baseline {name!r} (available: {', '.join(BASELINES)})")
+    mod, cls = BASELINES[name].target.split(":")
     return getattr(importlib.import_module(mod), cls)
 
 

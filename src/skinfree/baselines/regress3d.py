@@ -27,8 +27,8 @@ import torch
 from torch import nn
 
 from skinfree.baselines.common import (MLP, PreparedClip, RegressorConfig, Standardizer, TorchBaseline, check_motion,
-                                       dataset_body, shapes_vary, template_buffers, template_from_buffers,
-                                       template_meta, template_shape, train_adam)
+                                       shapes_vary, template_buffers, template_from_buffers, template_meta,
+                                       template_shape, train_adam)
 from skinfree.baselines.lbs import motion_features
 from skinfree.baselines.store import clear_train_state
 from skinfree.body import get_body
@@ -284,7 +284,7 @@ class _Regress3D(TorchBaseline):
 
     def _train(self, dataset: GarmentDataset, template: str, cfg: Regress3DConfig, clips: list[PreparedClip],
                digest: str, out_dir: Path, progress: bool) -> None:
-        body, tpl = dataset_body(dataset), dataset.template(template)
+        body, tpl = dataset.body(), dataset.template(template)
         self.config = cfg
         self._setup(body, tpl)
         rest = self.canon.rest(template_shape(tpl, body)).vertices[0].numpy()

@@ -140,17 +140,6 @@ def inverse_lbs(posed: torch.Tensor, weights: torch.Tensor, transforms: torch.Te
     return torch.linalg.solve(a, (x - m[..., 3])[..., None])[..., 0].float()
 
 
-def bone_side(name: str) -> int:
-    """Which side of the body a bone of this name is on: 0 left, 1 right, -1 neither. Knows anny's suffixes
-    (``upperleg01.L``), SMPL's words (``left_hip``) and the ``L_`` / ``R_`` prefixes."""
-    low = name.lower()
-    if name.endswith(".L") or name.startswith("L_") or "left" in low:
-        return 0
-    if name.endswith(".R") or name.startswith("R_") or "right" in low:
-        return 1
-    return -1
-
-
 def garment_bones(weights: np.ndarray, parents: list[int] | None, min_weight: float = 1e-4) -> np.ndarray:
     """Bones that move the garment, with their ancestors (except the root): the pose features to use.
 

@@ -24,12 +24,14 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     methods = [replace(m, fusion=a.fusion or m.fusion, fusion_overrides=fusion) if m.kind == "ours" else m
                for m in merge_methods([parse_method(s) for s in a.runs])]
     res, methods = evaluate_and_report(methods, a.data, a.out, fusion_ablation=a.fusion_ablation,
-                                       images=not a.no_images, progress=not a.quiet)
+                                       images=not a.no_images, progress=not a.quiet, base_only=a.base_only,
+                                       split=a.split)
     summary = summarize(res, methods)
     for g, ms in summary.items():
         for lab, d in ms.items():
             print(f"{g:<8} {lab:<24} RMSE {d['rmse_mm']:7.2f} mm  Hausdorff {d['hausdorff_mm']:7.2f} mm  "
-                  f"STED {d['sted']:.4f}  inside {d['inside_pct']:.2f}%")
+                  f"STED {d['sted']:.4f}  inside {d['inside_pct']:.2f}%  normals {d['normal_err_deg']:.2f} deg  "
+                  f"wrinkle ratio {d['wrinkle_ratio']:.2f}")
     print(f"report: {Path(a.out) / 'report.md'} and report.html")
     return 0
 
@@ -40,6 +42,10 @@ def _register_evaluate(sub: argparse._SubParsersAction) -> None:
                    help="training runs (skinfree train) and trained baselines; repeat a label for one "
                         "folder per garment")
     e.add_argument("--data", type=Path, required=True, help="dataset folder (its test split is used)")
+    e.add_argument("--split", choices=("test", "val"), default="test",
+                   help="the clips evaluated: test, or val while choosing settings (default test)")
+    e.add_argument("--base-only", action="store_true",
+                   help="also evaluate the first run's bases alone, without the networks (what they add)")
     e.add_argument("--out", type=Path, required=True, help="report folder (resumable)")
     e.add_argument("--fusion-ablation", action="store_true",
                    help="also evaluate the first run with fusion stages switched off (Table 4, right)")

@@ -17,7 +17,8 @@ def _cmd_data_generate(a: argparse.Namespace) -> int:
     from skinfree.data.info import format_dataset_summary, summarize
 
     s = generate(a.preset, a.out, garment=a.garment, jobs=a.jobs, shard=a.shard, retry_failed=a.retry_failed,
-                 progress=not a.quiet, train_motions=a.train_motion, test_motions=a.test_motion)
+                 progress=not a.quiet, train_motions=a.train_motion, test_motions=a.test_motion,
+                 val_motions=a.val_motion)
     print(f"simulated {len(s['done'])} clips in {s['seconds']:.0f} s, skipped {s['skipped']} finished, "
           f"{len(s['failed'])} failed")
     if not a.quiet:
@@ -67,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training motion instead of the preset's (repeatable): walk_03, a built-in mocap window "
                    "like 01_01_jumps@2-4, or a .bvh / AMASS .npz / DeepMimic .txt / motion .npz file "
                    "(FILE@START-END for a window)")
+    g.add_argument("--val-motion", action="append", metavar="MOTION",
+                   help="validation motion instead of the preset's (repeatable; held out from training, where "
+                   "settings are chosen; same forms as --train-motion)")
     g.add_argument("--test-motion", action="append", metavar="MOTION",
                    help="held-out motion instead of the preset's (repeatable; same forms as --train-motion)")
     g.add_argument("--jobs", type=int, default=1, help="clips simulated in parallel processes")

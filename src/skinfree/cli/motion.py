@@ -13,7 +13,13 @@ from skinfree.errors import SkinfreeError
 
 
 def _import_kw(a: argparse.Namespace) -> dict:
-    return dict(map_path=a.map, fps=a.fps, start=a.start, end=a.end, ramp_s=a.ramp)
+    return dict(map_path=a.map, fps=a.fps, start=a.start, end=a.end, ramp_s=a.ramp, rest_frame=a.rest_frame,
+                arm_clearance=a.arm_clearance)
+
+
+def _print_warnings(caught) -> None:
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
 
 
 def _resolve(a: argparse.Namespace, body):
@@ -23,8 +29,7 @@ def _resolve(a: argparse.Namespace, body):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         clip, report = resolve_clip(a.clip, body, **_import_kw(a))
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    _print_warnings(caught)
     return clip, report
 
 
@@ -38,24 +43,28 @@ def _cmd_import(a: argparse.Namespace) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         clip, report = import_motion(a.file, body, name=a.name, **_import_kw(a))
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    _print_warnings(caught)
     save_imported(clip, report, a.out)
     print(f"{a.out}: {clip.num_frames} frames ({report.ramp_frames} ramp-in) at {clip.fps:g} fps, "
           f"{clip.num_frames / clip.fps:.2f} s, map {report.map_name}")
     if a.bones:
         print(report.format_bones())
-    if (line := report.format_clearance()) is not None:
+    for line in report.lines():
         print(line)
-    print(report.format())
     return 0
 
 
 def _cmd_info(a: argparse.Namespace) -> int:
-    from skinfree.motion.importer import motion_info
+    from skinfree.body import get_body
+    from skinfree.motion.importer import is_mocap_source, motion_info
 
-    for line in motion_info(a.clip):
-        print(line)
+    body = get_body() if is_mocap_source(a.clip) else None  # a motion-capture source is retargeted and measured
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lines = motion_info(a.clip, body, **_import_kw(a))
+    _print_warnings(caught)
+    for line in lines:
+        print(line, file=sys.stderr if line.startswith("warning: ") else sys.stdout)
     return 0
 
 
@@ -125,8 +134,14 @@ def _write_video(body, clip, path: Path, size: tuple[int, int] = (320, 480)) -> 
 
 
 def _add_import_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--map", type=Path,
-                   help="YAML joint map (source joint: anny bone); default: a built-in one, by joint names")
+    p.add_argument("--map", help="YAML joint map (source joint: anny bone), or a built-in map's name (mixamo, "
+                   "daz_poser, character_creator, smpl_bvh, cmu_motionbuilder, ...; a name with a path separator or "
+                   ".yaml suffix is a file); default: the built-in map that fits the joint names")
+    p.add_argument("--rest-frame", type=int, metavar="N",
+                   help="source frame (from 0) in which the rig stands in its rest pose (T- or A-pose), for rigs "
+                   "whose all-zero pose is none; default: the zero pose")
+    p.add_argument("--arm-clearance", type=float, default=0.02, metavar="M",
+                   help="metres of gap kept between forearms and trunk by turning the upper arms (0: off)")
     p.add_argument("--fps", type=float, default=30.0, help="output frame rate (resampled)")
     p.add_argument("--start", type=float, help="window start, seconds of the source clip")
     p.add_argument("--end", type=float, help="window end, seconds of the source clip")
@@ -151,8 +166,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_import_args(i)
     i.set_defaults(func=_cmd_import)
 
-    n = msub.add_parser("info", help="frames, fps, duration, source and retarget error of a motion")
-    n.add_argument("clip", help="a clip .npz, a .bvh, an AMASS .npz, a DeepMimic .txt or a built-in clip name")
+    n = msub.add_parser("info", help="frames, fps, duration, source, retarget and twist error of a motion")
+    n.add_argument("clip", help="a clip .npz, or a .bvh / AMASS .npz / DeepMimic .txt / built-in clip, which is "
+                   "retargeted (with the options below) and measured")
+    _add_import_args(n)
     n.set_defaults(func=_cmd_info)
 
     p = msub.add_parser("preview", help="PNG (front and side) of the posed body at evenly spaced or chosen frames")

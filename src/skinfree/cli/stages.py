@@ -15,7 +15,7 @@ from skinfree.threads import set_threads
 def _cmd_render(a: argparse.Namespace) -> int:
     from skinfree.render.frame_images import render_frame_images
 
-    for p in render_frame_images(a.dataset, a.clip, a.frame, a.out, a.resolution):
+    for p in render_frame_images(a.dataset, a.clip, a.frame, a.out, a.image_size):
         print(p)
     return 0
 
@@ -33,7 +33,6 @@ def _cmd_train(a: argparse.Namespace) -> int:
 
 
 def _cmd_predict(a: argparse.Namespace) -> int:
-    from skinfree.body import get_body
     from skinfree.fusion.fuse import FusionConfig
     from skinfree.fusion.predict import GarmentPredictor
     from skinfree.viz.export import export_obj
@@ -42,7 +41,7 @@ def _cmd_predict(a: argparse.Namespace) -> int:
     set_threads(a.threads)
     gp = GarmentPredictor(a.run, a.data, FusionConfig.from_spec(a.fusion, fusion_settings(a.set)),
                           precision=a.precision)
-    body = get_body(gp.dataset.manifest.get("body", "anny"))
+    body = gp.dataset.body()
     from skinfree.pipeline.predict import resolve_motion
 
     motion, gt, shape, clip_template = resolve_motion(a.motion, gp.dataset, body, a.frames, a.fps)
@@ -131,7 +130,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--clip", required=True, help="clip id (see `skinfree data info`)")
     r.add_argument("--frame", type=int, default=0)
     r.add_argument("--out", type=Path, required=True)
-    r.add_argument("--resolution", type=int, default=256)
+    r.add_argument("--image-size", "--resolution", dest="image_size", type=int, default=256,
+                   help="image side in pixels (default 256, the paper's; --resolution is its former name)")
     r.set_defaults(func=_cmd_render)
 
     t = sub.add_parser("train", help="train the position and normal transfer networks (f_p, f_n)")
@@ -168,10 +168,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_run_arguments(p)
     p.set_defaults(func=_cmd_predict)
 
-    e = sub.add_parser("export", help="export a sequence .npz as obj|ply (per frame), glb (animated), mp4|gif")
+    e = sub.add_parser("export", help="export a sequence .npz as obj|ply (per frame), glb (animated), usd|abc "
+                                      "(point caches), mp4|gif")
     e.add_argument("sequence", type=Path)
-    e.add_argument("--format", required=True, help="obj, ply, glb, mp4 or gif")
-    e.add_argument("--out", type=Path, help="output file (glb/mp4/gif) or folder (obj/ply)")
+    e.add_argument("--format", required=True,
+                   help="obj, ply, glb, usd (needs skinfree[usd]), abc (Alembic; needs skinfree[abc]), mp4 or gif")
+    e.add_argument("--out", type=Path, help="output file (glb/usd/abc/mp4/gif) or folder (obj/ply)")
     e.add_argument("--with-body", action="store_true", help="include the body")
     e.add_argument("--view", action="append", choices=("front", "back", "side"), help="video view (repeatable)")
     e.add_argument("--fps", type=float, help="playback rate")

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from skinfree.body import get_body
+from skinfree.body import BodyModel, get_body
 from skinfree.errors import SkinfreeError
 from skinfree.garments.template import GarmentTemplate, template_path
 from skinfree.io import load_npz, read_json
@@ -40,7 +40,7 @@ class ClipRecord:
         motion: the body motion (poses, root translation, fps).
         garment_vertices: (T, N, 3) float32 simulated garment vertices, metres, world frame.
         quality: per-frame figures, each (T,): ``inside_fraction``, ``max_depth_m``, ``max_stretch``.
-        split: ``"train"`` or ``"test"``.
+        split: ``"train"``, ``"val"`` or ``"test"``.
     """
 
     clip_id: str
@@ -59,6 +59,38 @@ class ClipRecord:
 
 def clip_id(template: str, shape_id: str, motion: str) -> str:
     return f"{template}__{shape_id}__{motion}"
+
+
+def check_output_folder(out: Path) -> None:
+    """Raise :class:`SkinfreeError` unless a dataset may be written to ``out``: absent, an empty folder, or a
+    folder holding a dataset's manifest already (whose plan the writer then checks)."""
+    if out.exists() and not out.is_dir():
+        raise SkinfreeError(f"{out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / "manifest.json").exists():
+        raise SkinfreeError(f"{out} is not empty and holds no skinfree dataset; choose another --out")
+
+
+def make_output_folder(out: Path) -> None:
+    """Create the dataset folder ``out`` (and its parents); a one-line error where that fails."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SkinfreeError(f"cannot create {out}: {e.strerror}") from None
+
+
+def read_manifest(out: Path, plan_digest: str) -> dict:
+    """The manifest of the dataset folder ``out``, checked to describe the plan whose digest is ``plan_digest``.
+
+    Raises:
+        SkinfreeError: the manifest is not a skinfree dataset's, or another plan's.
+    """
+    old = read_json(out / "manifest.json")
+    if old.get("format") != DATASET_FORMAT:
+        raise SkinfreeError(f"{out} holds something that is not a skinfree dataset; choose another --out")
+    if old.get("plan_digest") != plan_digest:
+        raise SkinfreeError(f"{out} holds a different dataset (preset {old.get('preset', {}).get('name')!r}, "
+                            f"garments {sorted(old.get('templates', {}))}); choose another --out")
+    return old
 
 
 class GarmentDataset:
@@ -125,6 +157,10 @@ class GarmentDataset:
         own = self.manifest.get("sim_templates", {}).get(template, {})
         return {**self.manifest["sim"], **own}
 
+    def body(self) -> BodyModel:
+        """The body model the clips were simulated with (``manifest["body"]``; anny where it is not named)."""
+        return get_body(self.manifest.get("body", "anny"))
+
     def body_shape(self, shape_id: str) -> np.ndarray:
         return np.asarray(self.manifest["body_shapes"][shape_id], dtype=np.float32)
 
@@ -162,7 +198,7 @@ class GarmentDataset:
 
     def pose_body(self, clip: ClipRecord):
         """The :class:`~skinfree.body.BodyOutput` of ``clip`` (vertices, bone and root transforms)."""
-        body = get_body(self.manifest.get("body", "anny"))
+        body = self.body()
         clip.motion.check_bones(body.bone_names)
         return body.forward(
             torch.from_numpy(clip.motion.poses), torch.from_numpy(clip.motion.root_translation), clip.body_shape

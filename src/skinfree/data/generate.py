@@ -17,7 +17,8 @@ import torch
 
 from skinfree.body import get_body
 from skinfree.config import config_from_dict
-from skinfree.data.dataset import DATASET_FORMAT, DATASET_VERSION, GarmentDataset, clip_id
+from skinfree.data.dataset import (DATASET_FORMAT, DATASET_VERSION, GarmentDataset, check_output_folder, clip_id,
+                                   make_output_folder, read_manifest)
 from skinfree.data.presets import GarmentSpec, Preset, get_preset
 from skinfree.data.realism import update_realism
 from skinfree.errors import SimulationFailed, SkinfreeError
@@ -25,7 +26,7 @@ from skinfree.garments.builtin import builtin_names, make_builtin
 from skinfree.garments.fitting import refit_template
 from skinfree.garments.importer import MESH_SUFFIXES, import_garment
 from skinfree.garments.template import GarmentTemplate, template_path
-from skinfree.io import atomic_save_npz, atomic_write_json, read_json, remove_stale_temps
+from skinfree.io import atomic_save_npz, atomic_write_json, remove_stale_temps
 from skinfree.motion import MotionClip, builtin_mocap_names, builtin_mocap_path, generate_motion, import_motion
 from skinfree.motion.generators import parse_motion_name
 from skinfree.motion.importer import is_mocap_source
@@ -133,7 +134,7 @@ class Plan:
         out = {}
         for g in p.garments:
             for sid in p.body_shapes:
-                for split, motions in (("train", p.train_motions), ("test", p.test_motions)):
+                for split, motions in (("train", p.train_motions), ("val", p.val_motions), ("test", p.test_motions)):
                     for m in motions:
                         rec = motion_record(m)
                         out[clip_id(g.name, sid, rec["motion"])] = {
@@ -154,8 +155,11 @@ class Plan:
                 del g["sim"]  # datasets made before garments had their own settings keep their digest
             if g["path"]:
                 g["path"] = _file_digest(g["path"])  # content, not location, defines the dataset
-        for key in ("train_motions", "test_motions"):
-            d[key] = [_motion_digest(m) for m in d[key]]
+        if not d["val_motions"]:
+            del d["val_motions"]  # datasets made before the validation split keep their digest
+        for key in ("train_motions", "val_motions", "test_motions"):
+            if key in d:
+                d[key] = [_motion_digest(m) for m in d[key]]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -240,15 +244,7 @@ def write_manifest(plan: Plan, out: Path, templates: dict[str, dict]) -> dict:
     mpath = out / "manifest.json"
     digest = plan.digest()
     if mpath.exists():
-        old = read_json(mpath)
-        if old.get("format") != DATASET_FORMAT:
-            raise SkinfreeError(f"{out} holds something that is not a skinfree dataset; choose another --out")
-        if old.get("plan_digest") != digest:
-            raise SkinfreeError(
-                f"{out} holds a different dataset (preset {old.get('preset', {}).get('name')!r}, "
-                f"garments {sorted(old.get('templates', {}))}); choose another --out"
-            )
-        return old
+        return read_manifest(out, digest)
     clips = plan.clips()
     p = plan.preset
     own = {g.name: dict(g.sim) for g in p.garments if g.sim}
@@ -262,8 +258,7 @@ def write_manifest(plan: Plan, out: Path, templates: dict[str, dict]) -> dict:
         "templates": templates,
         "clips": clips,
         "split": {
-            "train": sorted(c for c, i in clips.items() if i["split"] == "train"),
-            "test": sorted(c for c, i in clips.items() if i["split"] == "test"),
+            s: sorted(c for c, i in clips.items() if i["split"] == s) for s in ("train", "val", "test")
         },
         "sim": SimConfig(settle_frames=p.settle_frames, substeps=p.substeps).to_dict(),
         **({"sim_templates": own} if own else {}),
@@ -284,7 +279,7 @@ def simulate_clip(root: str, cid: str, on_frame=None) -> dict:
     ds = GarmentDataset(root)
     info = ds.planned_clips[cid]
     remove_stale_temps(ds.clip_path(cid))  # one worker owns a clip, so what is there is a killed run's
-    body = get_body(ds.manifest["body"])
+    body = ds.body()
     shape = ds.body_shape(info["shape_id"])
     motion = clip_motion(info, body)
     bo = body.forward(torch.from_numpy(motion.poses), torch.from_numpy(motion.root_translation), shape)
@@ -339,18 +334,45 @@ def generate(
     progress: bool = True,
     train_motions: list[str] | None = None,
     test_motions: list[str] | None = None,
+    val_motions: list[str] | None = None,
 ) -> dict:
     """Generate (or complete) a dataset at ``out``.
 
     Finished clips are skipped, so an interrupted run picks up where it stopped; every file is written
     atomically, so no clip is ever partial. ``jobs`` > 1 simulates clips in parallel processes; ``shard``
     ``"i/n"`` takes only every n-th clip starting at i, so n machines can share the work. ``train_motions`` /
-    ``test_motions`` replace the preset's motions (see :func:`motion_record` for the forms).
+    ``val_motions`` / ``test_motions`` replace the preset's motions (see :func:`motion_record` for the forms).
 
     Returns a summary {"done": [...], "failed": {clip: error}, "skipped": n, "seconds": s}.
     """
-    from tqdm import tqdm
+    p = _chosen_preset(preset, garment, train_motions, val_motions, test_motions)
+    if jobs < 1:
+        raise SkinfreeError(f"--jobs must be at least 1, got {jobs}")
+    si, sn = parse_shard(shard)
+    out = Path(out)
+    check_output_folder(out)
+    plan = Plan(p)
+    make_output_folder(out)
+    if (out / "manifest.json").exists():
+        write_manifest(plan, out, {})  # raises if it is another dataset, before any work
+    templates = build_templates(plan, out)
+    write_manifest(plan, out, templates)
+    ds = GarmentDataset(out)
+    mine = [c for k, c in enumerate(sorted(ds.planned_clips)) if k % sn == si]
+    todo = _turns([c for c in mine if not ds.clip_path(c).exists()
+                   and (retry_failed or not ds.failed_path(c).exists())], ds)
+    summary = {"done": [], "failed": {}, "skipped": len(mine) - len(todo), "seconds": 0.0}
+    t0 = time.perf_counter()
+    _simulate_clips(ds, todo, jobs, progress, summary)
+    summary["seconds"] = time.perf_counter() - t0
+    if ds.clip_ids():
+        update_realism(out, stale_only=True)  # garments without finished clips are skipped
+    return summary
 
+
+def _chosen_preset(preset: str | Preset, garment: str | None, train_motions: list[str] | None,
+                   val_motions: list[str] | None, test_motions: list[str] | None) -> Preset:
+    """The preset with the garment and motions asked for in place of its own, checked before any work."""
     p = get_preset(preset) if isinstance(preset, str) else preset
     if garment is not None:
         p.garments = [garment_spec_from_arg(garment, p)]
@@ -358,47 +380,34 @@ def generate(
         p.train_motions = list(train_motions)
     if test_motions:
         p.test_motions = list(test_motions)
-    for m in p.train_motions + p.test_motions:
+    if val_motions:
+        p.val_motions = list(val_motions)
+    for m in p.train_motions + p.val_motions + p.test_motions:
         motion_record(m)  # a bad motion name fails here, before any work
     for g in p.garments:
         try:
             config_from_dict(SimConfig, g.sim)  # an unknown key or a wrong type fails here, before any work
         except SkinfreeError as e:
             raise SkinfreeError(f"garment {g.name!r}'s simulation settings: {e}") from None
-    if jobs < 1:
-        raise SkinfreeError(f"--jobs must be at least 1, got {jobs}")
-    si, sn = parse_shard(shard)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise SkinfreeError(f"{out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / "manifest.json").exists():
-        raise SkinfreeError(f"{out} is not empty and holds no skinfree dataset; choose another --out")
-    plan = Plan(p)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise SkinfreeError(f"cannot create {out}: {e.strerror}") from None
-    if (out / "manifest.json").exists():
-        write_manifest(plan, out, {})  # raises if it is another dataset, before any work
-    templates = build_templates(plan, out)
-    write_manifest(plan, out, templates)
-    ds = GarmentDataset(out)
-    mine = [c for k, c in enumerate(sorted(ds.planned_clips)) if k % sn == si]
-    todo = [
-        c for c in mine
-        if not ds.clip_path(c).exists() and (retry_failed or not ds.failed_path(c).exists())
-    ]
-    # garments take turns, so an interrupted run has clips of every garment (and realism figures for each)
+    return p
+
+
+def _turns(todo: list[str], ds: GarmentDataset) -> list[str]:
+    """``todo`` with the garments taking turns, so an interrupted run has clips of every garment (and realism
+    figures for each)."""
     rank: dict[str, int] = {}
     order = {}
     for c in todo:
         t = ds.planned_clips[c]["template"]
         order[c] = (rank.get(t, 0), t)
         rank[t] = rank.get(t, 0) + 1
-    todo.sort(key=order.__getitem__)
-    skipped = len(mine) - len(todo)
-    summary = {"done": [], "failed": {}, "skipped": skipped, "seconds": 0.0}
-    t0 = time.perf_counter()
+    return sorted(todo, key=order.__getitem__)
+
+
+def _simulate_clips(ds: GarmentDataset, todo: list[str], jobs: int, progress: bool, summary: dict) -> None:
+    """Simulate the clips ``todo`` of ``ds`` (in ``jobs`` processes), recording each in ``summary``."""
+    from tqdm import tqdm
+
     total_frames = sum(ds.planned_clips[c]["num_frames"] for c in todo)
     bar = tqdm(total=total_frames, unit="frame", desc="simulating", disable=not progress, dynamic_ncols=True)
 
@@ -413,17 +422,13 @@ def generate(
         if jobs == 1 or len(todo) <= 1:
             for c in todo:
                 bar.set_postfix_str(c)
-                record(simulate_clip(str(out), c, on_frame=lambda _i: bar.update(1)))
+                record(simulate_clip(str(ds.root), c, on_frame=lambda _i: bar.update(1)))
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(min(jobs, len(todo))) as pool:
-                for r in pool.imap_unordered(_worker, [(str(out), c) for c in todo]):
+                for r in pool.imap_unordered(_worker, [(str(ds.root), c) for c in todo]):
                     bar.update(ds.planned_clips[r["clip"]]["num_frames"])
                     bar.set_postfix_str(r["clip"])
                     record(r)
     finally:
         bar.close()
-    summary["seconds"] = time.perf_counter() - t0
-    if ds.clip_ids():
-        update_realism(out, stale_only=True)  # garments without finished clips are skipped
-    return summary

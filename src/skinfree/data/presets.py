@@ -1,4 +1,7 @@
-"""Dataset presets: which garments, body shapes and motions to simulate, and the train/test split.
+"""Dataset presets: which garments, body shapes and motions to simulate, and the train/val/test split.
+
+Validation clips are held out from training and are where choices are made; test clips are measured once
+the choices are fixed.
 
 Test clips are motions the training set never sees: real motion capture of a subject no training clip comes
 from, a whole procedural kind and amplitudes beyond the training range, the way VTO holds out whole mocap
@@ -35,6 +38,8 @@ class Preset:
     train_motions: list[str]
     test_motions: list[str]
     num_frames: int
+    # held out from training like the test clips, but the clips every default and probe is chosen on
+    val_motions: list[str] = field(default_factory=list)
     fps: float = 30.0
     settle_frames: int = 20
     substeps: int = 10
@@ -48,8 +53,8 @@ class Preset:
 
 AVERAGE = [0.5] * 6
 
-# newton's VBD feeds a swinging sheet energy (benchmarks/bench_sim_energy.py): on a motionless body the skirt
-# swayed 17 mm RMS and the dress 25 mm, regrowing after a damped drape (bench_sim_still.py); 10/s of drag
+# newton's VBD feeds a swinging sheet energy (experiments/sim_energy.py): on a motionless body the skirt
+# swayed 17 mm RMS and the dress 25 mm, regrowing after a damped drape (experiments/sim_still.py); 10/s of drag
 # leaves 6 and 8 mm.
 BENCHMARK_SIM = {"skirt": {"air_damping": 10.0}, "dress": {"air_damping": 10.0}}
 
@@ -87,9 +92,12 @@ def _preset(name: str) -> Preset:
             _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0]),
             [_window("131_01_walk", 4.6, 40), "dance_05"],
             num_frames=40,
+            # another person's walk and another dance seed, as the test clips are a walk and a dance
+            val_motions=[_window("humanoid3d_walk", 1.0, 40), "dance_03"],
             settle_frames=15,
             drape_s=1.0,
-            description="one loose t-shirt, 6 training clips, a held-out CMU walk and dance (minutes on 2 cores)",
+            description="one loose t-shirt, 6 training clips, 2 validation clips (a DeepMimic walk, a dance), "
+            "a held-out CMU walk and dance (minutes on 2 cores)",
         )
     if name == "benchmark":
         n = 75
@@ -104,15 +112,20 @@ def _preset(name: str) -> Preset:
             _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0, 1]) + _motions(("gait",), range(12))
             + [_window("01_01_jumps", 4.0, n), _window("01_01_jumps", 10.5, n)]  # crouches and jumps
             + [_window(f"humanoid3d_{c}", 0.0, n) for c in ("walk", "run", "jump", "dance_a", "dance_b")],
-            # held out: CMU subject 131 (no training clip comes from it; its walk window ends before the stylised
-            # stop at 6 s, whose 85 degree knee lift tore the skirt and dress), a whole kind (jump) and amplitudes
-            # 1.35x the seeded ones (training amplitudes span 0.78-1.16x)
+            # test: CMU subject 131 (no training clip comes from it; its walk window ends before the stylised stop
+            # at 6 s, whose 85 degree knee lift tore the skirt and dress), the procedural jump (a kind no procedural
+            # training clip has; CMU 01_01 and DeepMimic jumps are in training, so jumping as such is not held out)
+            # and two motions past the seeded amplitudes: the arm raise at 1.14x and the dance at 1.32x the largest
+            # training clip of their kind (seeded factors 0.78-1.16, times 1.35 on seed 7)
             [_window("131_01_walk", 4.0, n), _window("131_03_hop", 3.0, n), "jump_07", "dance_07_a135",
              "armraise_07_a135"],
+            # validation, where settings are chosen: another window of CMU 01_01, a gait seed and a dance at 1.19x
+            # the largest training dance
+            val_motions=[_window("01_01_jumps", 7.0, n), "gait_12", "dance_10_a120"],
             num_frames=n,
             settle_frames=15,
-            description="four garments with ease (t-shirt, pants, skirt, dress), 31 training and 5 held-out clips "
-            "each, 7 and 2 of them real motion capture (hours on 2 cores)",
+            description="four garments with ease (t-shirt, pants, skirt, dress), 31 training, 3 validation and 5 test "
+            "clips each, 7, 1 and 2 of them real motion capture (hours on 2 cores)",
         )
     if name == "multi":
         dresses = [

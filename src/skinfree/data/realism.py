@@ -25,7 +25,6 @@ import os
 import numpy as np
 import torch
 
-from skinfree.body import get_body
 from skinfree.body.skinning import lbs, nearest_body_vertices, nearest_skinning_weights, skinning_transforms
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
@@ -200,7 +199,7 @@ def compute_realism(
     cids = dataset.clip_ids(template=template)
     if not cids:
         raise SkinfreeError(f"garment {template!r} of {dataset.root} has no finished clip")
-    body = get_body(dataset.manifest.get("body", "anny"))
+    body = dataset.body()
     faces = body.faces.numpy()
     weights = body.skinning_weights.numpy()
     shape0 = tpl.body_shape if tpl.body_shape is not None else body.default_shape()

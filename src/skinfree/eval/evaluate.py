@@ -12,21 +12,21 @@ from pathlib import Path
 
 import numpy as np
 
-from skinfree.body import get_body
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
-from skinfree.eval.methods import (Method, MethodPredictors, cache_predictions, fusion_ablation_methods, merge_methods,
-                                   prediction_path)
-from skinfree.eval.metrics import hausdorff, penetration, rmse, rmse_clip, sted
+from skinfree.eval.methods import (Method, MethodPredictors, base_only_method, cache_predictions,
+                                   fusion_ablation_methods, merge_methods, prediction_path)
+from skinfree.eval.metrics import hausdorff, normal_error, penetration, rmse, rmse_clip, sted, wrinkle_ratio
 from skinfree.io import atomic_write_json, load_npz
 
-METRICS = ("rmse_mm", "hausdorff_mm", "sted", "inside_pct")
-METRIC_TITLES = {"rmse_mm": "RMSE ↓", "hausdorff_mm": "Hausdorff ↓", "sted": "STED ↓", "inside_pct": "Inside % ↓"}
+METRICS = ("rmse_mm", "hausdorff_mm", "sted", "inside_pct", "normal_err_deg", "wrinkle_ratio")
+METRIC_TITLES = {"rmse_mm": "RMSE ↓", "hausdorff_mm": "Hausdorff ↓", "sted": "STED ↓", "inside_pct": "Inside % ↓",
+                 "normal_err_deg": "Normal error ° ↓", "wrinkle_ratio": "Wrinkle ratio →1"}
 log = logging.getLogger("skinfree.eval")
 
 
 def clip_metrics(pred: np.ndarray, gt: np.ndarray, faces: np.ndarray, body_v: np.ndarray, body_f: np.ndarray) -> dict:
-    """All metrics of one clip: means over frames (mm / unitless) plus per-frame RMSE.
+    """All metrics of one clip: means over frames (mm, degrees or unitless) plus per-frame RMSE.
 
     Args:
         pred, gt: (T, N, 3) predicted and ground-truth garment vertices, metres; faces: (F, 3).
@@ -38,6 +38,8 @@ def clip_metrics(pred: np.ndarray, gt: np.ndarray, faces: np.ndarray, body_v: np
         "hausdorff_mm": float(np.mean(hausdorff(pred, gt))),
         "sted": float(sted(pred, gt, faces=faces)),
         "inside_pct": 100.0 * float(np.mean(pen.fraction)),
+        "normal_err_deg": float(np.nanmean(normal_error(pred, gt, faces))),
+        "wrinkle_ratio": wrinkle_ratio(pred, gt, faces),
         "max_depth_mm": float(np.max(pen.max_depth_mm)),
         "per_frame_rmse_mm": [float(x) for x in rmse(pred, gt)],
     }
@@ -51,10 +53,14 @@ def evaluate_methods(
     fusion_ablation: bool = False,
     progress: bool = True,
     templates: list[str] | None = None,
+    base_only: bool = False,
+    split: str = "test",
 ) -> tuple[dict, list[Method]]:
-    """Evaluate ``methods`` on the test split of ``data`` into ``out`` (``predictions/``, ``metrics.json``).
+    """Evaluate ``methods`` on the ``split`` clips of ``data`` (``test``, or ``val`` while choosing settings)
+    into ``out`` (``predictions/``, ``metrics.json``).
 
-    Returns the results and the methods evaluated (joined by label, plus the fusion ablation's if asked).
+    Returns the results and the methods evaluated (joined by label, plus the fusion ablation's and our first
+    run's bases alone, :func:`base_only_method`, if asked).
 
     ``templates`` restricts the evaluation to those garments (None: every garment all methods cover).
 
@@ -67,12 +73,17 @@ def evaluate_methods(
     methods = merge_methods(list(methods))
     if not methods:
         raise SkinfreeError("give at least one method (--runs)")
+    ours = [m for m in methods if m.kind == "ours" and not m.base_only][:1]
+    if base_only:
+        methods += [base_only_method(m) for m in ours]
     if fusion_ablation:
-        for m in [m for m in methods if m.kind == "ours"][:1]:
+        for m in ours:
             methods += fusion_ablation_methods(m)
-    clips = [c for c in ds.clip_ids("test") if templates is None or ds.planned_clips[c]["template"] in templates]
+    if split not in ("test", "val"):
+        raise SkinfreeError(f"evaluate on the test or the val split, not {split!r}")
+    clips = [c for c in ds.clip_ids(split) if templates is None or ds.planned_clips[c]["template"] in templates]
     if not clips:
-        raise SkinfreeError(f"dataset {ds.root} has no finished test clip to evaluate on")
+        raise SkinfreeError(f"dataset {ds.root} has no finished {split} clip to evaluate on")
     covered = [c for c in clips if all(m.covers(ds.planned_clips[c]["template"]) for m in methods)]
     skipped = sorted({ds.planned_clips[c]["template"] for c in clips} - {ds.planned_clips[c]["template"]
                                                                            for c in covered})
@@ -82,10 +93,11 @@ def evaluate_methods(
     if skipped:
         log.warning("not every method covers %s: those test clips are left out", ", ".join(skipped))
     clips = covered
-    body = get_body(ds.manifest.get("body", "anny"))
+    body = ds.body()
     preds = MethodPredictors(Path(data))
     # the dataset is recorded so that `skinfree view REPORT` finds the ground truth and the body
-    results: dict = {"methods": [m.to_json() for m in methods], "clips": {}, "dataset": str(Path(ds.root).resolve())}
+    results: dict = {"methods": [m.to_json() for m in methods], "clips": {}, "dataset": str(Path(ds.root).resolve()),
+                     "split": split}
     bar = tqdm(total=len(clips) * len(methods), desc="evaluating", unit="clip", disable=not progress,
                dynamic_ncols=True)
     for cid in clips:
@@ -119,7 +131,8 @@ def summarize(results: dict, methods: list[Method], clips: set[str] | None = Non
         g = row["garment_type"]
         for m in methods:
             for k in METRICS:
-                out.setdefault(g, {}).setdefault(m.label, {}).setdefault(k, []).append(row[m.label][k])
+                if k in row[m.label]:  # evaluations made before a metric existed lack it
+                    out.setdefault(g, {}).setdefault(m.label, {}).setdefault(k, []).append(row[m.label][k])
     return {g: {m: {k: float(np.mean(v)) for k, v in d.items()} for m, d in ms.items()} for g, ms in out.items()}
 
 

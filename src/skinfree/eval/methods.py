@@ -30,7 +30,8 @@ FUSION_ABLATION = ("init", "init+Le", "init+Le+Lr", "full")
 class Method:
     """A method to evaluate: ``label`` (report name), ``kind`` (ours | baseline), its folder and, for our
     runs, the fusion settings (``fusion``: a preset or a YAML file, plus ``fusion_overrides``, see
-    :meth:`FusionConfig.from_spec`); ``role`` is the baseline's registry name or ``ours``.
+    :meth:`FusionConfig.from_spec`); ``role`` is the baseline's registry name or ``ours``; ``base_only``: our
+    run's bases alone, without the networks' residuals (:func:`base_only_method`).
 
     ``templates`` are the garments it covers (None: every garment of the dataset); ``parts`` maps each
     garment to its own folder when the method is one model per garment (then ``path`` is the first).
@@ -44,6 +45,7 @@ class Method:
     templates: list[str] | None = None
     parts: dict[str, Path] = field(default_factory=dict)
     fusion_overrides: list[str] = field(default_factory=list)
+    base_only: bool = False
 
     def fusion_config(self) -> FusionConfig:
         """The fusion settings our run predicts with."""
@@ -61,14 +63,26 @@ class Method:
     @classmethod
     def from_json(cls, d: dict) -> "Method":
         return cls(**{**d, "path": Path(d["path"]), "parts": {t: Path(p) for t, p in d["parts"].items()},
-                      "fusion_overrides": list(d.get("fusion_overrides") or [])})
+                      "fusion_overrides": list(d.get("fusion_overrides") or []),
+                      "base_only": bool(d.get("base_only", False))})
 
     def to_json(self) -> dict:
         d = {"label": self.label, "kind": self.kind, "path": str(self.path), "role": self.role,
              "fusion": self.fusion, "templates": self.templates, "parts": {t: str(p) for t, p in self.parts.items()}}
         if self.fusion_overrides:  # only then: metrics.json of the default settings stays as it was
             d["fusion_overrides"] = list(self.fusion_overrides)
+        if self.base_only:
+            d["base_only"] = True
         return d
+
+
+BASE_ONLY_LABEL = "base only (no network)"
+
+
+def base_only_method(m: Method) -> Method:
+    """Our run ``m`` predicting with its bases alone (the networks' residuals left out), labelled
+    :data:`BASE_ONLY_LABEL`: what the learned transfer adds is the difference to ``m``."""
+    return replace(m, label=BASE_ONLY_LABEL, role="base_only", base_only=True)
 
 
 def fusion_ablation_methods(m: Method) -> list[Method]:
@@ -130,9 +144,9 @@ class MethodPredictors:
             return predict_baseline(m.folder(clip.template), clip.motion.poses, clip.motion.root_translation,
                                     clip.body_shape)
         path = m.folder(clip.template)
-        key = (str(path), m.fusion, tuple(m.fusion_overrides))
+        key = (str(path), m.fusion, tuple(m.fusion_overrides), m.base_only)
         if key not in self._ours:
-            self._ours[key] = GarmentPredictor(path, self.data, m.fusion_config())
+            self._ours[key] = GarmentPredictor(path, self.data, m.fusion_config(), base_only=m.base_only)
         gp = self._ours[key]
         return gp.predict(clip.template, clip.motion.poses, clip.motion.root_translation, clip.body_shape).vertices
 

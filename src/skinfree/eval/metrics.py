@@ -1,4 +1,4 @@
-"""Garment-animation metrics: RMSE, Hausdorff distance, STED and body penetration.
+"""Garment-animation metrics: RMSE, Hausdorff distance, STED, body penetration, normal error, wrinkle ratio.
 
 Every function takes predicted and ground-truth vertex sequences (T, N, 3) in metres (numpy or torch, same
 topology, vertex ``i`` of one matches vertex ``i`` of the other) and reports distances in millimetres.
@@ -13,8 +13,9 @@ import scipy.sparse as sp
 import torch
 from scipy.spatial import cKDTree
 
+from skinfree.data.realism import wrinkle_angles
 from skinfree.errors import SkinfreeError
-from skinfree.geometry.mesh import mesh_edges
+from skinfree.geometry.mesh import mesh_edges, vertex_normals
 from skinfree.geometry.sdf import BodySDF
 
 MM = 1000.0
@@ -226,3 +227,28 @@ def penetration(
         mean_depth_mm=mean_depth * MM,
         max_depth_mm=depth.max(axis=1) * MM,
     )
+
+
+def normal_error(pred: ArrayLike, gt: ArrayLike, faces: ArrayLike) -> np.ndarray:
+    """(T,) mean angle in degrees between the predicted and the ground-truth vertex normals, per frame.
+
+    Args:
+        pred, gt: (T, N, 3) vertices, metres, same topology; faces: (F, 3).
+    """
+    p, g = _pair(pred, gt)
+    f = np.asarray(faces, np.int64)
+    a, b = vertex_normals(p, f), vertex_normals(g, f)
+    ok = (np.linalg.norm(a, axis=-1) > 0) & (np.linalg.norm(b, axis=-1) > 0)
+    ang = np.degrees(np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0)))
+    return np.array([float(ang[t][ok[t]].mean()) if ok[t].any() else float("nan") for t in range(len(ang))])
+
+
+def wrinkle_ratio(pred: ArrayLike, gt: ArrayLike, faces: ArrayLike) -> float:
+    """The prediction's mean wrinkle angle over the ground truth's (1: as wrinkled; below 1: smoother).
+
+    The wrinkle angle is the angle between a mesh's vertex normals and those of its Laplacian-smoothed self
+    (:func:`skinfree.data.realism.wrinkle_angles`, as ``skinfree data info`` measures it).
+    """
+    p, g = _pair(pred, gt)
+    f = np.asarray(faces, np.int64)
+    return float(np.nanmean(wrinkle_angles(p, f)) / max(float(np.nanmean(wrinkle_angles(g, f))), 1e-12))

@@ -137,36 +137,7 @@ def make_init_plan(
     if not bool(visible.any()):
         raise SkinfreeError("no template vertex is visible in any view: cannot initialise from position images")
 
-    e = edges.cpu().numpy()
-    length = np.linalg.norm(vt[e[:, 0]] - vt[e[:, 1]], axis=1)
-    length = np.maximum(length, 1e-9)  # csgraph drops zero-weight edges
-    graph = sp.coo_matrix((length, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-
-    nv = raster.num_views
-    sources = np.full((n, nv), -1, np.int64)
-    dists = np.full((n, nv), np.inf)
-    hidden = ~visible.numpy()
-    for s in range(nv):
-        idx = np.nonzero(vis_view[s].numpy())[0]
-        if len(idx) == 0:
-            continue
-        d, _, src = dijkstra(graph, directed=False, indices=idx, min_only=True, return_predecessors=True)
-        ok = np.isfinite(d) & (src >= 0)
-        sources[ok, s] = src[ok]
-        dists[ok, s] = d[ok]
-    # a hidden vertex with no path to any visible vertex (a separate piece): nearest visible in space
-    orphan = hidden & ~np.isfinite(dists).any(1)
-    if orphan.any():
-        vis_idx = np.nonzero(visible.numpy())[0]
-        d, k = cKDTree(vt[vis_idx]).query(vt[orphan])
-        sources[orphan] = -1
-        dists[orphan] = np.inf
-        sources[orphan, 0] = vis_idx[k]
-        dists[orphan, 0] = d
-    inv = np.where(np.isfinite(dists), 1.0 / np.maximum(dists, 1e-9), 0.0)
-    sw = inv / np.maximum(inv.sum(1, keepdims=True), 1e-30)
-    sw[~hidden] = 0
-    sources[~hidden] = -1
+    sources, sw = _hidden_sources(vt, edges.cpu().numpy(), vis_view.numpy(), visible.numpy())
     lsq = None
     if readout == "lsq":
         # solve for every vertex some pixel weights (visible or not by min_weight); read only the visible ones
@@ -185,6 +156,43 @@ def make_init_plan(
         sources=torch.from_numpy(sources),
         source_weights=torch.from_numpy(sw.astype(np.float32)),
     )
+
+
+def _hidden_sources(vt: np.ndarray, e: np.ndarray, vis_view: np.ndarray, visible: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Where each hidden vertex takes its displacement from: per view, its nearest vertex visible in that view
+    along the mesh (``sources`` (N, V) int64, -1 where none) and inverse-distance weights ``sw`` (N, V) over
+    them, summing to 1 per hidden vertex (0 on visible vertices), for template vertices ``vt`` (N, 3) metres,
+    edges ``e`` (E, 2), visibility per view ``vis_view`` (V, N) and in any view ``visible`` (N,)."""
+    n, nv = len(vt), len(vis_view)
+    length = np.linalg.norm(vt[e[:, 0]] - vt[e[:, 1]], axis=1)
+    length = np.maximum(length, 1e-9)  # csgraph drops zero-weight edges
+    graph = sp.coo_matrix((length, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    sources = np.full((n, nv), -1, np.int64)
+    dists = np.full((n, nv), np.inf)
+    hidden = ~visible
+    for s in range(nv):
+        idx = np.nonzero(vis_view[s])[0]
+        if len(idx) == 0:
+            continue
+        d, _, src = dijkstra(graph, directed=False, indices=idx, min_only=True, return_predecessors=True)
+        ok = np.isfinite(d) & (src >= 0)
+        sources[ok, s] = src[ok]
+        dists[ok, s] = d[ok]
+    # a hidden vertex with no path to any visible vertex (a separate piece): nearest visible in space
+    orphan = hidden & ~np.isfinite(dists).any(1)
+    if orphan.any():
+        vis_idx = np.nonzero(visible)[0]
+        d, k = cKDTree(vt[vis_idx]).query(vt[orphan])
+        sources[orphan] = -1
+        dists[orphan] = np.inf
+        sources[orphan, 0] = vis_idx[k]
+        dists[orphan, 0] = d
+    inv = np.where(np.isfinite(dists), 1.0 / np.maximum(dists, 1e-9), 0.0)
+    sw = inv / np.maximum(inv.sum(1, keepdims=True), 1e-30)
+    sw[~hidden] = 0
+    sources[~hidden] = -1
+    return sources, sw
 
 
 def initial_positions(

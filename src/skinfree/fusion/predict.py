@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from skinfree.body import get_body
 from skinfree.errors import SkinfreeError
 from skinfree.fusion.fuse import DEFAULT_PRESET, Fuser, FusionConfig
 from skinfree.geometry.frames import from_body_frame, to_body_frame
@@ -54,16 +53,18 @@ class GarmentPredictor:
         fusion: fusion settings (paper defaults).
         device: where the networks run.
         precision: the networks' precision, ``fp32`` or ``bf16`` (:class:`TransferPredictor`).
+        base_only: fuse the networks' bases alone, without their residuals (:class:`TransferPredictor`).
     """
 
-    def __init__(self, run_dir, dataset_dir=None, fusion=None, device: str = "cpu", precision: str = "fp32") -> None:
+    def __init__(self, run_dir, dataset_dir=None, fusion=None, device: str = "cpu", precision: str = "fp32",
+                 base_only: bool = False) -> None:
         run = Path(run_dir)
         meta_path = run / RUN_DATA_FILE
         if not meta_path.exists():
             raise SkinfreeError(f"{run} does not record its dataset ({RUN_DATA_FILE}); was it made by skinfree train?")
         meta = read_json(meta_path)
         self.run = run
-        self.net = TransferPredictor(*load_run(run, device), device, precision)
+        self.net = TransferPredictor(*load_run(run, device), device, precision, base_only)
         missing = {"pos", "nrm"} - set(self.net.modalities)
         if missing:
             raise SkinfreeError(f"{run} has no trained {sorted(missing)[0]!r} network; train both before predicting")
@@ -132,7 +133,7 @@ class GarmentPredictor:
             raise SkinfreeError(f"the run's dataset has no garment {template!r} (has: {self.dataset.template_names})")
         tpl = self.dataset.template(template)
         shape = tpl.body_shape if body_shape is None else np.asarray(body_shape, np.float32)
-        body = get_body(self.dataset.manifest.get("body", "anny"))
+        body = self.dataset.body()
         poses = torch.as_tensor(np.asarray(poses), dtype=torch.float32)
         if poses.ndim != 3 or poses.shape[1] != len(body.bone_names):
             raise SkinfreeError(f"poses must be (T, {len(body.bone_names)}, 3) for this body, got {tuple(poses.shape)}")

@@ -165,52 +165,20 @@ class BodySDF:
             raise SkinfreeError(f"query points must be ({self.num_frames}, N, 3), got {tuple(p.shape)}")
         if not np.isfinite(p).all():
             raise SkinfreeError("SDF query points are not finite")
-        B, N = p.shape[:2]
         c = self._cache if self.sign_mode == "cached" else None
         if c is not None and c["pos"].shape != p.shape:
             c = None
-        if self.sign_mode == "normal":
-            action = np.full((B, N), _NORMAL, np.int32)
-        elif c is None:
-            action = np.full((B, N), _WINDING, np.int32)
-        else:
-            moved = np.linalg.norm(p - c["pos"], axis=-1)
-            in_ball = moved < c["radius"]
-            action = np.where(in_ball, _NO_SIGN, _WINDING).astype(np.int32)
-            if outside_bound_ok:
-                action[in_ball & (c["sign"] > 0)] = _SKIP
-        wp_points = wp.array(p, dtype=wp.vec3, device="cpu")
-        closest = wp.zeros((B, N), dtype=wp.vec3, device="cpu")
-        normals = wp.zeros((B, N), dtype=wp.vec3, device="cpu")
-        sign = wp.zeros((B, N), dtype=float, device="cpu")
-        with _quiet_warp():
-            wp.launch(
-                _query_kernel,
-                dim=(B, N),
-                inputs=[self._ids, wp_points, wp.array(action, dtype=wp.int32, device="cpu"), self.max_dist],
-                outputs=[closest, normals, sign],
-                device="cpu",
-            )
-        cl = closest.numpy()
-        fn = normals.numpy()
-        s = sign.numpy()
+        action, moved = self._actions(p, c, outside_bound_ok)
+        cl, fn, s = self._search(p, action)
         diff = p - cl
         dist = np.linalg.norm(diff, axis=-1)
         skip = action == _SKIP
         if c is not None:
             s = np.where((action == _NO_SIGN) | skip, c["sign"], s)
         if self.sign_mode == "cached":
-            # every searched point now knows its side: the ball of radius dist around it holds no surface
-            if c is None:
-                c = {"pos": p.copy(), "radius": dist.copy(), "sign": np.where(s < 0, -1.0, 1.0)}
-            else:
-                hit = ~skip
-                c["pos"][hit] = p[hit]
-                c["radius"][hit] = dist[hit]
-                c["sign"][hit] = np.where(s[hit] < 0, -1.0, 1.0)
-            self._cache = c
+            self._cache = c = self._remember(c, p, dist, s, skip)
         self.stats["queries"] += 1
-        self.stats["points"] += B * N
+        self.stats["points"] += p.shape[0] * p.shape[1]
         self.stats["winding_points"] += int((action == _WINDING).sum())
         self.stats["skipped_points"] += int(skip.sum())
         s = np.where(s < 0, -1.0, 1.0).astype(np.float32)
@@ -229,6 +197,51 @@ class BodySDF:
             torch.from_numpy(cl.astype(np.float32)),
             torch.from_numpy(unit.astype(np.float32)),
         )
+
+    def _actions(self, p: np.ndarray, c: dict | None, outside_bound_ok: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """(B, N) int32 what the kernel does for each point of ``p`` (B, N, 3) given the sign cache ``c``, and
+        (B, N) how far each point moved since its cached search, metres (None without a cache)."""
+        shape = p.shape[:2]
+        if self.sign_mode == "normal":
+            return np.full(shape, _NORMAL, np.int32), None
+        if c is None:
+            return np.full(shape, _WINDING, np.int32), None
+        moved = np.linalg.norm(p - c["pos"], axis=-1)
+        in_ball = moved < c["radius"]
+        action = np.where(in_ball, _NO_SIGN, _WINDING).astype(np.int32)
+        if outside_bound_ok:
+            action[in_ball & (c["sign"] > 0)] = _SKIP
+        return action, moved
+
+    def _search(self, p: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The closest body points (B, N, 3), their face normals (B, N, 3) and signs (B, N) of the points ``p``
+        (B, N, 3), each searched as its ``action`` says."""
+        shape = p.shape[:2]
+        wp_points = wp.array(p, dtype=wp.vec3, device="cpu")
+        closest = wp.zeros(shape, dtype=wp.vec3, device="cpu")
+        normals = wp.zeros(shape, dtype=wp.vec3, device="cpu")
+        sign = wp.zeros(shape, dtype=float, device="cpu")
+        with _quiet_warp():
+            wp.launch(
+                _query_kernel,
+                dim=shape,
+                inputs=[self._ids, wp_points, wp.array(action, dtype=wp.int32, device="cpu"), self.max_dist],
+                outputs=[closest, normals, sign],
+                device="cpu",
+            )
+        return closest.numpy(), normals.numpy(), sign.numpy()
+
+    @staticmethod
+    def _remember(c: dict | None, p: np.ndarray, dist: np.ndarray, s: np.ndarray, skip: np.ndarray) -> dict:
+        """The sign cache after a query: every searched point of ``p`` now knows its side ``s``, and the ball
+        of radius ``dist`` around it holds no surface."""
+        if c is None:
+            return {"pos": p.copy(), "radius": dist.copy(), "sign": np.where(s < 0, -1.0, 1.0)}
+        hit = ~skip
+        c["pos"][hit] = p[hit]
+        c["radius"][hit] = dist[hit]
+        c["sign"][hit] = np.where(s[hit] < 0, -1.0, 1.0)
+        return c
 
     def __call__(self, points: torch.Tensor, outside_bound_ok: bool = False) -> torch.Tensor:
         """Differentiable signed distance (B, N) metres of ``points`` (B, N, 3) (float32 torch tensor);

@@ -69,12 +69,17 @@ class DecoderConfig:
         res_blocks: residual blocks at the token grid.
         min_channels: narrowest width of the upsampling path.
         groups: GroupNorm groups (batch-independent, so data-parallel runs match single-process ones).
+        skip_channels: width of a full-resolution path from the pixel-aligned inputs (template, posed body and
+            base images) into the decoder's last stage (0: none, the paper's decoder sees the tokens only).
+            Tokens cover 8x8 pixels; a residual that changes from pixel to pixel (a hem's edge, a fold) needs
+            the pixels themselves.
     """
 
     channels: int = 256
     res_blocks: int = 2
     min_channels: int = 32
     groups: int = 8
+    skip_channels: int = 0
 
 
 @dataclass
@@ -112,22 +117,18 @@ class ModelConfig:
             image's components changed since that many frames before (the clip's first frame where there are
             fewer), so it can tell a swing from a pose (beyond the paper; empty: the current frame only). The
             linear part keeps to the current frame; without ``base_kernel`` it has no effect.
-        base_history_linear: the linear part also reads the changes since the ``base_history`` lags, scaled by
-            this weight against the current components (beyond the paper; 0: the current frame only). Unlike the
-            Gaussian part it extrapolates; on the benchmark's skirt that makes the motion capture worse
-            (README, session 18), so it is off.
         base_garment_bones: the ridge base's components weigh each body pixel by the share of its skinning on
             the bones that carry the garment (nearest-body-vertex skinning), so body parts the garment does not
             follow (a dress's forearms and hands) do not steer it (beyond the paper; with ``base: template``,
             which has no components, it does nothing).
-        base_side_kernel: weight of one more Gaussian per body side (left, right; bones named ``.L`` / ``.R``)
-            beside the Gaussian on the whole body, each on ``base_side_components`` components of that side's
-            pixels (within the garment's bones with ``base_garment_bones``), relative to the whole body's
-            Gaussian. The kernel is then additive over the sides, so a frame whose legs each lie near some
-            training frame's, in a combination no training frame has, is not far from training (beyond the
-            paper; 0: off). On the benchmark's skirt it helps the procedural test clips and costs the motion
-            capture more (README, session 23), so it is off.
-        base_side_components: principal components per side for ``base_side_kernel``.
+        residual_scale: the decoder's output is multiplied by this before it is added to the base. ``"auto"``:
+            the RMS of the training residual (target - base) over the garment's pixels, set when training
+            starts; a number: that factor (1.0: the paper). A residual of a few thousandths of an image unit
+            asks an output layer started at zero for weights Adam overshoots at every step.
+        base_crossfit: with ``base: ridge``, the network trains over each training clip's base predicted by a
+            base fitted on the other clips, in this many folds of clips (0: over the base fitted on every
+            training frame). A kernel ridge nearly interpolates its own training frames, so its in-sample
+            residual is not the residual it leaves on new motion; prediction uses the base fitted on all.
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -145,10 +146,9 @@ class ModelConfig:
     base_kernel_width: float = 0.5
     base_kernel_rank: int = 0
     base_history: list[int] = field(default_factory=list)
-    base_history_linear: float = 0.0
     base_garment_bones: bool = False
-    base_side_kernel: float = 0.0
-    base_side_components: int = 32
+    residual_scale: float | Literal["auto"] = 1.0
+    base_crossfit: int = 0
 
     def history_lags(self) -> list[int]:
         """The lags the position base looks back by: ``base_history`` where the kernel is on, else none."""
@@ -186,13 +186,19 @@ class ModelConfig:
             raise SkinfreeError("model.base_kernel and base_kernel_rank must be >= 0 and model.base_kernel_width > 0")
         if any(lag < 1 for lag in self.base_history) or len(set(self.base_history)) != len(self.base_history):
             raise SkinfreeError(f"model.base_history must list distinct lags >= 1 frame, got {self.base_history}")
-        if not self.base_history_linear >= 0:
-            raise SkinfreeError(f"model.base_history_linear must be >= 0, got {self.base_history_linear}")
-        if not self.base_side_kernel >= 0 or self.base_side_components < 1:
-            raise SkinfreeError("model.base_side_kernel must be >= 0 and model.base_side_components >= 1")
         if self.base_kernel > 0 and self.base != "ridge":
             raise SkinfreeError("model.base_kernel needs model.base=ridge (with model.base=template set "
                                 "model.base_kernel=0 too)")
+        if not (self.residual_scale == "auto" or (isinstance(self.residual_scale, (int, float))
+                                                  and self.residual_scale > 0)):
+            raise SkinfreeError(f"model.residual_scale must be 'auto' or a positive number, got "
+                                f"{self.residual_scale!r}")
+        if self.base_crossfit < 0 or self.base_crossfit == 1:
+            raise SkinfreeError(f"model.base_crossfit must be 0 (off) or at least 2 folds, got {self.base_crossfit}")
+        if self.base_crossfit and self.base != "ridge":
+            raise SkinfreeError("model.base_crossfit needs model.base=ridge")
+        if self.decoder.skip_channels < 0 or self.decoder.skip_channels % self.decoder.groups:
+            raise SkinfreeError("model.decoder.skip_channels must be 0 or a positive multiple of decoder.groups")
         if self.refine.num_blocks < 0:
             raise SkinfreeError("model.refine.num_blocks must be >= 0")
         if self.decoder.channels % self.decoder.groups or self.decoder.min_channels % self.decoder.groups:
@@ -205,8 +211,8 @@ def cpu_model_config() -> ModelConfig:
     the paper: on the demo it took ours from 40.1 to 27.4 mm RMSE, LBS 27.5), anchored for positions
     (benchmark RMSE 9-25 % lower than the plain ridge on dress, pants and t-shirt), with a Gaussian kernel
     beside the linear one (weight 10, chosen by leave-one-clip-out validation on the training clips) that also
-    sees the body's change since 3 and 9 frames before (benchmark RMSE: see the README's ablation ``no_history``),
-    on loose garments a per-pixel anchor gain (the README's ablation ``no_anchor_gain``), 128 components of the
+    sees the body's change since 3 and 9 frames before (benchmark RMSE: docs/findings.md, ablation ``no_history``),
+    on loose garments a per-pixel anchor gain (docs/findings.md, ablation ``no_anchor_gain``), 128 components of the
     body image (32 before: benchmark RMSE 0.3-1.3 mm lower on dress, skirt and pants) weighed by the garment's
     bones (benchmark RMSE 0.7-1.5 mm lower on dress, pants and t-shirt, inert on the skirt; ablations
     ``components_32`` and ``no_garment_bones``)."""

@@ -178,7 +178,8 @@ _warned_random_init = False
 def build_encoder(cfg: EncoderConfig, image_size: int, load_pretrained: bool = True) -> Encoder:
     """Build the encoder, load ``cfg.weights`` when given (and asked), and apply the freezing.
 
-    Without a weights file the encoder starts from random init and a warning says so once per process.
+    Without a weights file the encoder starts from random init and a warning says so once per process, and
+    all of it trains whatever ``trainable_blocks`` says: frozen random blocks would cripple the network.
     ``load_pretrained=False`` is for rebuilding a trained network whose weights come from a checkpoint.
     """
     global _warned_random_init
@@ -188,8 +189,11 @@ def build_encoder(cfg: EncoderConfig, image_size: int, load_pretrained: bool = T
             enc.load_weights(cfg.weights)
         elif not _warned_random_init:
             _warned_random_init = True
-            log.warning("no pretrained encoder weights given (model.encoder.weights): "
-                        "the %s encoder starts from random init", cfg.arch)
-    enc.set_trainable(cfg.trainable_blocks)
+            log.warning("no pretrained encoder weights given (model.encoder.weights): the %s encoder starts from "
+                        "random init%s", cfg.arch, ", and all of it trains (model.encoder.trainable_blocks applies "
+                        "to pretrained weights)" if cfg.trainable_blocks >= 0 else "")
+    enc.set_trainable(cfg.trainable_blocks)  # checks the count either way
+    if not cfg.weights:
+        enc.set_trainable(-1)
     return enc
 

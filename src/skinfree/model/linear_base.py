@@ -26,7 +26,7 @@ With ``anchor_gain`` w (``model.base_anchor_gain``, 0-1) a garment pixel follows
 ``1 + w (g - 1)`` instead of one for one, ``g`` being the least-squares factor of its training frames, per pixel
 and channel (a hem moves less than the thigh it hangs in front of). The factor is linear in the body pixel, so
 it extrapolates the way the anchor does. Leave-one-clip-out validation on the benchmark's training clips
-(``benchmarks/bench_kernel_cv.py --history 3 9 --anchor-gains 0 0.25 0.5 0.75 1``, the CPU default's kernel)
+(``experiments/kernel_cv.py --history 3 9 --anchor-gains 0 0.25 0.5 0.75 1``, the CPU default's kernel)
 picks 0.5: dress 21.35 / 21.13 / 21.02 / 21.03 / 21.16 mm, skirt 17.24 / 17.13 / 17.06 / 17.05. On the test
 frames, procedural / mocap, w = 0 -> 0.5: dress 30.21 / 48.20 -> 29.70 / 47.01, skirt 20.31 / 37.62 -> 20.20 /
 35.50. On tight garments validation is flat (t-shirt 8.25 / 8.19 / 8.19 / 8.24 / 8.35, pants 17.12 / 17.09 /
@@ -40,20 +40,15 @@ training frames and ``c = kernel`` times the mean of ``z z^T``'s diagonal. The l
 as before; the Gaussian part adds what the linear map misses near the training poses and fades to zero far
 from them. Solved in closed form on the training frames (dual ridge, same damping), so it adds no training
 step. Its outputs are kept in the ``kernel_rank`` main directions of its fitted outputs (128: the same error
-as all to 0.01 mm, files 3-5x smaller). Benchmark held-out frames (``benchmarks/bench_linear_bases.py``), mean
+as all to 0.01 mm, files 3-5x smaller). Benchmark held-out frames, mean
 image error in mm, procedural / mocap, anchored linear -> kernel 10 at width 0.5: pants 24.1 / 47.8 -> 21.1 /
 45.7, t-shirt 16.0 / 20.6 -> 14.7 / 19.7, skirt 21.4 / 38.3 -> 21.1 / 37.5, dress 30.8 / 48.9 -> 30.7 / 48.3.
 
 With ``history`` (``model.base_history``, lags in frames) the Gaussian part compares the components and their
 changes since those earlier frames, so one pose reached while rising and while falling can map to different
 garments (a skirt lags behind the legs). The linear part keeps to the current frame. Benchmark test frames
-(``benchmarks/bench_kernel_cv.py --history 3 9``), mean image error in mm, all test clips, without -> with:
+(``experiments/kernel_cv.py --history 3 9``), mean image error in mm, all test clips, without -> with:
 dress 38.2 -> 37.4, skirt 27.9 -> 27.2, pants 31.5 -> 30.6, t-shirt 16.9 -> 16.7.
-
-With ``linear_history`` w (``model.base_history_linear``) the linear part also reads those changes, times w,
-beside the current components, so it extrapolates a swing where the Gaussian part has faded. On the benchmark's
-skirt (128 components) it makes the validation group most like the test's motion capture worse, the CMU windows
-held out: 34.78 mm without, 34.98 at w = 1, 35.91 at w = 3 (README, session 18). So it is off.
 
 With ``garment_bones`` (``model.base_garment_bones``) each body pixel counts in the components by the share of
 its skinning on the bones that carry the garment (its nearest-body-vertex skinning), so the forearms and hands
@@ -61,15 +56,8 @@ beside a dress no longer steer it. They are a fifth of the dress's body pixels a
 variance, and real motion capture holds its arms in ways no training clip does: the held-out CMU walk's nearest
 training frame by body image differs most in the forearms and wrists (45-51 degrees). The anchor is unchanged.
 Benchmark dress, test image error in mm, procedural / mocap: 29.22 / 42.89 -> 28.29 / 40.86; RMSE through the
-networks and fusion: 46.84 -> 45.20 (the README's section "The forearms steer the base", with its validation on
+networks and fusion: 46.84 -> 45.20 (docs/findings.md, "Weighing the body pixels by the garment's bones", with its validation on
 held-out groups of training clips; the ablation ``no_garment_bones`` since it became the CPU default).
-
-With ``side_kernel`` b (``model.base_side_kernel``) the Gaussian part adds, times b, one Gaussian per body side
-(left and right bones), each on ``side_components`` components of that side's pixels: an additive kernel, so a
-frame whose legs each lie near some training frame's is near training even where no training frame has the two
-together. Benchmark skirt, test image error in mm, procedural / mocap, b = 0 -> 0.5 -> 1 -> 2: 16.17 / 27.89 ->
-15.94 / 28.15 -> 15.89 / 28.54 -> 15.87 / 29.19 (``benchmarks/bench_generalisation.py --probes sides``): the
-hem answers to both legs together, and the motion capture gets worse, so it is off.
 """
 
 from __future__ import annotations
@@ -85,8 +73,7 @@ if TYPE_CHECKING:
     from skinfree.model.config import ModelConfig
 
 _FIELDS = ("x_index", "y_index", "mean_x", "basis", "weight", "mean_y", "anchor_mask", "anchor_const",
-           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out", "kernel_lags",
-           "linear_lag_weight", "side_basis", "side_points", "side_scale", "side_beta")
+           "anchor_index", "kernel_points", "kernel_alpha", "kernel_scale", "kernel_out", "kernel_lags")
 # the dual solve is (T x T): past this many training frames an even subset of them is used
 KERNEL_MAX_FRAMES = 4096
 
@@ -100,12 +87,6 @@ def kernel_features(z: torch.Tensor, lagged: list[torch.Tensor]) -> torch.Tensor
     """(B, k (1 + L)) what the Gaussian part compares: components ``z`` (B, k) and their changes since each
     of L earlier frames, ``z - z_lag`` for ``lagged`` (L of (B, k))."""
     return torch.cat([z, *(z - zl for zl in lagged)], 1) if lagged else z
-
-
-def linear_features(z: torch.Tensor, lagged: list[torch.Tensor], weight: float) -> torch.Tensor:
-    """(B, k (1 + L)) what the linear part reads with ``linear_history`` ``weight`` > 0: components ``z`` (B, k)
-    and ``weight`` times their changes since each of L earlier frames; just ``z`` (B, k) without."""
-    return torch.cat([z, *(weight * (z - zl) for zl in lagged)], 1) if lagged and weight > 0 else z
 
 
 def earlier_frames(images: torch.Tensor, frames: torch.Tensor, lags: Iterable[int]) -> torch.Tensor:
@@ -140,6 +121,14 @@ def nearest_covered(covered: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def _median_scale(zk: torch.Tensor, width: float) -> torch.Tensor:
+    """() the Gaussian's inverse width: 1 / (``width`` times the median squared distance between the rows of
+    ``zk`` (T, d))."""
+    d2 = torch.cdist(zk, zk).square()
+    med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
+    return torch.tensor(1.0 / (width * med), dtype=zk.dtype)
+
+
 class RidgeBase(nn.Module):
     """Per-garment ridge maps from body images (B, V, 3, H, W) to garment images (B, V, 3, H, W).
 
@@ -152,24 +141,15 @@ class RidgeBase(nn.Module):
     the training frames' components, ``kernel_alpha`` (T, Dy), their weights, and ``kernel_scale`` (), the
     Gaussian's inverse width; with ``kernel_rank`` r, ``kernel_alpha`` is (T, r) and ``kernel_out`` (r, Dy) maps
     it to the pixels; with ``history``, ``kernel_lags`` (L,) the lags and ``kernel_points`` (T, k (1 + L)) the
-    components and their changes since those frames, :func:`kernel_features`) are saved with the network's weights. A base saved without ``anchor_index``
-    (before ``fill``) follows the body pixel at its own index.
+    components and their changes since those frames, :func:`kernel_features`) are saved with the network's
+    weights. A base saved without ``anchor_index`` (before ``fill``) follows the body pixel at its own index.
     """
 
     def __init__(self, components: int, lam: float, anchor: bool = False, fill: bool = True,
                  kernel: float = 0.0, kernel_width: float = 0.5, kernel_rank: int = 0,
                  history: Iterable[int] = (), anchor_gain: float = 0.0, gain_loose_only: bool = False,
-                 garment_bones: bool = False, linear_history: float = 0.0, side_kernel: float = 0.0,
-                 side_components: int = 32) -> None:
+                 garment_bones: bool = False) -> None:
         super().__init__()
-        if not side_kernel >= 0 or side_components < 1:
-            raise SkinfreeError(f"the side kernels' weight must be >= 0 and their components >= 1, got {side_kernel} "
-                                f"and {side_components}")
-        self.side_kernel = float(side_kernel)
-        self.side_components = int(side_components)
-        if not linear_history >= 0:
-            raise SkinfreeError(f"the linear part's history weight must be >= 0, got {linear_history}")
-        self.linear_history = float(linear_history)
         self.garment_bones = bool(garment_bones)
         if not 0.0 <= anchor_gain <= 1.0:
             raise SkinfreeError(f"the anchor gain blend must be in [0, 1], got {anchor_gain}")
@@ -189,8 +169,7 @@ class RidgeBase(nn.Module):
         """An unfitted base with the ``model.base_*`` settings of ``cfg``."""
         return cls(cfg.base_components, cfg.base_lambda, cfg.base_anchor, cfg.base_anchor_fill, cfg.base_kernel,
                    cfg.base_kernel_width, cfg.base_kernel_rank, cfg.base_history, cfg.base_anchor_gain,
-                   cfg.base_anchor_gain_loose_only, cfg.base_garment_bones, cfg.base_history_linear,
-                   cfg.base_side_kernel, cfg.base_side_components)
+                   cfg.base_anchor_gain_loose_only, cfg.base_garment_bones)
 
     @staticmethod
     def _key(garment: str, name: str) -> str:
@@ -218,15 +197,14 @@ class RidgeBase(nn.Module):
         only); returns self."""
         self.anchor = self.anchor and anchors(modality)
         self.garment_bones = self.garment_bones and modality == "pos"
-        if modality != "pos":
-            self.side_kernel = 0.0
         if not takes_history(modality):
             self.history = ()
         return self
 
     def uses_sides(self) -> bool:
-        """Whether :meth:`fit` takes ``side_weight``: the Gaussian part adds one kernel per body side."""
-        return self.side_kernel > 0 and self.kernel > 0
+        """False: the per-side kernels (``model.base_side_kernel``) were removed; answered for callers that
+        still ask before passing ``side_weight`` to :meth:`fit`."""
+        return False
 
     def uses_history(self) -> bool:
         """Whether :meth:`fit` and :meth:`forward` take the body images of earlier frames."""
@@ -252,8 +230,7 @@ class RidgeBase(nn.Module):
             body_weight: (V, 1, H, W) in [0, 1], how much each body pixel counts in the components (None: all
                 alike); with ``garment_bones`` the share of its skinning on the bones that carry the garment
                 (:meth:`~skinfree.render.image_dataset.RenderCache.garment_bone_weight`), which it then needs.
-            side_weight: with :meth:`uses_sides`, (S, V, 1, H, W) in [0, 1], each body pixel's share on each of S
-                sides (left and right: :meth:`~skinfree.render.image_dataset.RenderCache.side_bone_weight`).
+            side_weight: ignored (see :meth:`uses_sides`).
 
         Returns:
             ``frames``, ``components`` and ``train_mae`` (mean |ridge - target| over the garment pixels, image units).
@@ -262,17 +239,7 @@ class RidgeBase(nn.Module):
         if t < 2:
             raise SkinfreeError(f"the ridge base of {garment!r} needs at least 2 training frames, got {t}")
         history = self._check_history(garment, history, body)
-        if self.garment_bones and body_weight is None:
-            raise SkinfreeError(f"the ridge base of {garment!r} reads the garment's bones only "
-                                "(model.base_garment_bones) and needs their weight image")
-        if body_weight is not None and tuple(body_weight.shape) != (body.shape[1], 1, *body.shape[3:]):
-            raise SkinfreeError(f"the body pixel weight of {garment!r} must be {(body.shape[1], 1, *body.shape[3:])}, "
-                                f"got {tuple(body_weight.shape)}")
-        if self.uses_sides() and (side_weight is None or side_weight.dim() != 5
-                                  or tuple(side_weight.shape[1:]) != (body.shape[1], 1, *body.shape[3:])):
-            raise SkinfreeError(f"the ridge base of {garment!r} adds a kernel per body side (model.base_side_kernel) "
-                                f"and needs their weight images (S, {body.shape[1]}, 1, {body.shape[3]}, "
-                                f"{body.shape[4]}), got {None if side_weight is None else tuple(side_weight.shape)}")
+        self._check_body_weight(garment, body, body_weight)
         if self.kernel > 0 and t > KERNEL_MAX_FRAMES:
             keep = torch.linspace(0, t - 1, KERNEL_MAX_FRAMES).round().long()
             body, target, t = body[keep], target[keep], KERNEL_MAX_FRAMES
@@ -281,34 +248,12 @@ class RidgeBase(nn.Module):
         yi = torch.nonzero((mask > 0.5).expand_as(target[0]).reshape(-1)).squeeze(1)
         x = body.reshape(t, -1)[:, xi].double()
         y = target.reshape(t, -1)[:, yi].double()
-        anchor = None
+        anchor: dict[str, torch.Tensor] = {}
         if self.anchor:
             if template is None:
                 raise SkinfreeError(f"the anchored ridge base of {garment!r} needs the template image")
-            v, c, h, w = target.shape[1:]
-            cover = body.abs().amax((0, 2)) > 0  # (V, H, W)
-            src = nearest_covered(cover) if self.fill else \
-                torch.where(cover, torch.arange(v * h * w).view(v, h, w), torch.tensor(-1))
-            # channel ch of pixel p follows channel ch of its source pixel
-            chan = torch.arange(c).view(1, c, 1, 1)
-            s = src.view(v, 1, h, w)
-            flat = (s // (h * w)) * c * h * w + chan * h * w + s % (h * w)
-            idx = torch.where(s >= 0, flat, torch.tensor(-1)).reshape(-1)[yi]
-            covered = (idx >= 0).double()
-            idx = idx.clamp(min=0)
-            b = body.reshape(t, -1)[:, idx].double()
-            tpl = template.reshape(-1)[yi].double()
-            gain = covered
-            if self.anchor_gain > 0 and (loose or not self.gain_loose_only):
-                # each pixel and channel follows its body pixel by its least-squares factor, blended with 1
-                bc, yc = b - b.mean(0), y - y.mean(0)
-                var = (bc * bc).mean(0)
-                moves = var > 1e-10  # a body pixel that never moves gives no factor
-                fitted = torch.where(moves, (bc * yc).mean(0) / var.clamp(min=1e-10), torch.ones_like(var))
-                gain = covered * (1 + self.anchor_gain * (fitted - 1))
-            const = covered * y.mean(0) - gain * b.mean(0) + (1 - covered) * (tpl + (y - tpl).mean(0))
-            anchor = (gain, const, idx)
-            y = y - (gain * b + const)
+            anchor, offset = self._fit_anchor(body, target, template, y, yi, loose)
+            y = y - offset
         mx, my = x.mean(0), y.mean(0)
         k = max(1, min(self.components, t - 1, x.shape[1]))
         pw = None if body_weight is None else \
@@ -320,90 +265,92 @@ class RidgeBase(nn.Module):
         reg = self.lam * float((z * z).sum(0).mean()) + 1e-12
         values = {"x_index": xi, "y_index": yi, "mean_x": mx.float(), "basis": basis.float(), "mean_y": my.float()}
         if self.kernel > 0:
-            # centred earlier body images, (T, Dx) per lag
-            hc = [] if history is None else [history[:, j].reshape(t, -1)[:, xi].double() - mx
-                                             for j in range(history.shape[1])]
-            lagged = [h @ basis for h in hc]
-            zl = linear_features(z, lagged, self.linear_history)
-            lin = zl @ zl.T
-            zk = kernel_features(z, lagged)
-            d2 = torch.cdist(zk, zk).square()
-            med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
-            scale = torch.tensor(1.0 / (self.kernel_width * med), dtype=z.dtype)
-            c = self.kernel * float((z * z).sum(1).mean())  # relative to the current frame's linear kernel
-            rbf = _rbf(zk, zk, scale)
-            if self.uses_sides():
-                sides, side_rbf = self._fit_sides(x - mx, hc, side_weight, xi, body.shape[2])
-                values.update(sides)
-                rbf = rbf + side_rbf
-            del hc
-            alpha = torch.linalg.solve(lin + c * rbf + reg * torch.eye(t, dtype=z.dtype), y - my)
-            w = zl.T @ alpha  # the linear part in the primal
-            gauss = c * alpha
-            if 0 < self.kernel_rank < min(gauss.shape):
-                # keep the Gaussian part's outputs in the span of its main directions on the training frames
-                _, _, vt = torch.linalg.svd(rbf @ gauss, full_matrices=False)
-                out = vt[: self.kernel_rank]
-                gauss = gauss @ out.T
-                values["kernel_out"] = out.float()
-                fitted = zl @ w + rbf @ gauss @ out
-            else:
-                fitted = zl @ w + rbf @ gauss
-            values.update(kernel_points=zk.float(), kernel_alpha=gauss.float(), kernel_scale=scale.float())
-            if lagged:
-                values["kernel_lags"] = torch.tensor(self.history, dtype=torch.long)
-                if self.linear_history > 0:
-                    values["linear_lag_weight"] = torch.tensor(self.linear_history)
+            lagged = [] if history is None else [(history[:, j].reshape(t, -1)[:, xi].double() - mx) @ basis
+                                                 for j in range(history.shape[1])]
+            w, fitted = self._fit_kernel(z, lagged, y - my, reg, values)
         else:
             w = torch.linalg.solve(z.T @ z + reg * torch.eye(k, dtype=z.dtype), z.T @ (y - my))
             fitted = z @ w
         values["weight"] = w.float()
-        if anchor is not None:
-            values.update(anchor_mask=anchor[0].float(), anchor_const=anchor[1].float(), anchor_index=anchor[2])
+        values.update(anchor)
+        self._store(garment, values)
+        train_mae = float((fitted - (y - my)).abs().mean())
+        return {"frames": t, "components": k, "train_mae": train_mae}
+
+    def _check_body_weight(self, garment: str, body: torch.Tensor, body_weight: torch.Tensor | None) -> None:
+        """Raise unless ``body_weight`` is given where ``garment_bones`` needs it and fits ``body``."""
+        if self.garment_bones and body_weight is None:
+            raise SkinfreeError(f"the ridge base of {garment!r} reads the garment's bones only "
+                                "(model.base_garment_bones) and needs their weight image")
+        if body_weight is not None and tuple(body_weight.shape) != (body.shape[1], 1, *body.shape[3:]):
+            raise SkinfreeError(f"the body pixel weight of {garment!r} must be {(body.shape[1], 1, *body.shape[3:])}, "
+                                f"got {tuple(body_weight.shape)}")
+
+    def _fit_anchor(self, body: torch.Tensor, target: torch.Tensor, template: torch.Tensor, y: torch.Tensor,
+                    yi: torch.Tensor, loose: bool) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """The anchor of each garment pixel (buffers ``anchor_mask``, ``anchor_const``, ``anchor_index``, each
+        (Dy,)) and (T, Dy) its value on the training frames, from the body images ``body`` (T, V, 3, H, W), the
+        garment pixels ``y`` (T, Dy) of ``target`` at ``yi`` and the rest garment's image ``template``."""
+        t = body.shape[0]
+        v, c, h, w = target.shape[1:]
+        cover = body.abs().amax((0, 2)) > 0  # (V, H, W)
+        src = nearest_covered(cover) if self.fill else \
+            torch.where(cover, torch.arange(v * h * w).view(v, h, w), torch.tensor(-1))
+        # channel ch of pixel p follows channel ch of its source pixel
+        chan = torch.arange(c).view(1, c, 1, 1)
+        s = src.view(v, 1, h, w)
+        flat = (s // (h * w)) * c * h * w + chan * h * w + s % (h * w)
+        idx = torch.where(s >= 0, flat, torch.tensor(-1)).reshape(-1)[yi]
+        covered = (idx >= 0).double()
+        idx = idx.clamp(min=0)
+        b = body.reshape(t, -1)[:, idx].double()
+        tpl = template.reshape(-1)[yi].double()
+        gain = covered
+        if self.anchor_gain > 0 and (loose or not self.gain_loose_only):
+            # each pixel and channel follows its body pixel by its least-squares factor, blended with 1
+            bc, yc = b - b.mean(0), y - y.mean(0)
+            var = (bc * bc).mean(0)
+            moves = var > 1e-10  # a body pixel that never moves gives no factor
+            fitted = torch.where(moves, (bc * yc).mean(0) / var.clamp(min=1e-10), torch.ones_like(var))
+            gain = covered * (1 + self.anchor_gain * (fitted - 1))
+        const = covered * y.mean(0) - gain * b.mean(0) + (1 - covered) * (tpl + (y - tpl).mean(0))
+        return {"anchor_mask": gain.float(), "anchor_const": const.float(), "anchor_index": idx}, gain * b + const
+
+    def _fit_kernel(self, z: torch.Tensor, lagged: list[torch.Tensor], yc: torch.Tensor, reg: float,
+                    values: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The kernel ridge on components ``z`` (T, k) and their values ``lagged`` (L of (T, k)) the history's
+        lags before, fitted to the centred garment pixels ``yc`` (T, Dy) with damping ``reg``: returns the linear
+        part's weight (k, Dy) and the fitted (T, Dy); the Gaussian part's buffers go into ``values``."""
+        t = z.shape[0]
+        zk = kernel_features(z, lagged)
+        scale = _median_scale(zk, self.kernel_width)
+        c = self.kernel * float((z * z).sum(1).mean())  # relative to the current frame's linear kernel
+        rbf = _rbf(zk, zk, scale)
+        alpha = torch.linalg.solve(z @ z.T + c * rbf + reg * torch.eye(t, dtype=z.dtype), yc)
+        w = z.T @ alpha  # the linear part in the primal
+        gauss = c * alpha
+        if 0 < self.kernel_rank < min(gauss.shape):
+            # keep the Gaussian part's outputs in the span of its main directions on the training frames
+            _, _, vt = torch.linalg.svd(rbf @ gauss, full_matrices=False)
+            out = vt[: self.kernel_rank]
+            gauss = gauss @ out.T
+            values["kernel_out"] = out.float()
+            fitted = z @ w + rbf @ gauss @ out
+        else:
+            fitted = z @ w + rbf @ gauss
+        values.update(kernel_points=zk.float(), kernel_alpha=gauss.float(), kernel_scale=scale.float())
+        if lagged:
+            values["kernel_lags"] = torch.tensor(self.history, dtype=torch.long)
+        return w, fitted
+
+    def _store(self, garment: str, values: dict[str, torch.Tensor]) -> None:
+        """Replace garment ``garment``'s buffers by ``values`` (field -> tensor)."""
         for name in _FIELDS:
             key = self._key(garment, name)
             if hasattr(self, key):
                 delattr(self, key)
         for name, v in values.items():
             self.register_buffer(self._key(garment, name), v.to(self.device_of()))
-        train_mae = float((fitted - (y - my)).abs().mean())
-        return {"frames": t, "components": k, "train_mae": train_mae}
-
-    def _fit_sides(self, xc: torch.Tensor, hc: list[torch.Tensor], side_weight: torch.Tensor, xi: torch.Tensor,
-                   chans: int) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """``side_basis`` (S, Dx, ks), ``side_points`` (S, T, ks (1 + L)), ``side_scale`` (S,) and ``side_beta`` ()
-        of the side kernels, from the centred body images ``xc`` (T, Dx), the centred earlier ones ``hc`` (L of
-        (T, Dx)) and the sides' pixel weights ``side_weight`` (S, V, 1, H, W), ``xi`` (Dx,) the covered body pixels;
-        and (T, T) the training frames' side kernel, ``side_beta`` times the sum over the sides."""
-        bases, points, scales, gram = [], [], [], 0
-        k = max(1, min(self.side_components, xc.shape[0] - 1, xc.shape[1]))
-        for sw in side_weight:
-            pw = sw.expand(-1, chans, -1, -1).reshape(-1)[xi].double().clamp(0, 1)
-            _, _, vt = torch.linalg.svd(xc * pw, full_matrices=False)
-            basis = vt[:k].T * pw[:, None]
-            zk = kernel_features(xc @ basis, [h @ basis for h in hc])
-            d2 = torch.cdist(zk, zk).square()
-            med = float(d2[d2 > 0].median()) if bool((d2 > 0).any()) else 1.0
-            scale = torch.tensor(1.0 / (self.kernel_width * med), dtype=zk.dtype)
-            gram = gram + _rbf(zk, zk, scale)
-            bases.append(basis)
-            points.append(zk)
-            scales.append(scale)
-        values = {"side_basis": torch.stack(bases).float(), "side_points": torch.stack(points).float(),
-                  "side_scale": torch.stack(scales).float(),
-                  "side_beta": torch.tensor(self.side_kernel, dtype=torch.float32)}
-        return values, self.side_kernel * gram
-
-    @staticmethod
-    def _side_kernel(xc: torch.Tensor, hc: list[torch.Tensor], p: dict[str, torch.Tensor]) -> torch.Tensor:
-        """(B, T) ``side_beta`` times the sum of the side kernels of centred body images ``xc`` (B, Dx) with the
-        centred earlier images ``hc`` (L of (B, Dx)) against the training frames."""
-        out = 0
-        for s in range(p["side_basis"].shape[0]):
-            basis = p["side_basis"][s].to(xc.dtype)
-            zk = kernel_features(xc @ basis, [h @ basis for h in hc])
-            out = out + _rbf(zk, p["side_points"][s], p["side_scale"][s])
-        return p["side_beta"].to(xc.dtype) * out
 
     def _check_history(self, garment: str, history: torch.Tensor | None, body: torch.Tensor,
                        lags: tuple[int, ...] | None = None) -> torch.Tensor | None:
@@ -445,28 +392,29 @@ class RidgeBase(nn.Module):
                                     f"(fitted: {', '.join(self.garments) or 'none'})")
             idx = torch.tensor([i for i, n in enumerate(names) if n == g], device=body.device)
             p = {f: getattr(self, self._key(g, f)) for f in _FIELDS if hasattr(self, self._key(g, f))}
-            rows_in = flat_in[idx]
-            x = rows_in[:, p["x_index"]].to(p["basis"].dtype)
-            z = (x - p["mean_x"]) @ p["basis"]
-            hc = []  # centred earlier body images, (B, Dx) per lag
-            if "kernel_alpha" in p and self.lags(g):
-                lags = self.lags(g)
-                h = self._check_history(g, history, body, lags)[idx]
-                hc = [h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]
-                      for j in range(len(lags))]
-            lagged = [hj @ p["basis"] for hj in hc]
-            lw = float(p["linear_lag_weight"]) if "linear_lag_weight" in p else 0.0
-            y = linear_features(z, lagged, lw) @ p["weight"] + p["mean_y"]
-            if "kernel_alpha" in p:
-                km = _rbf(kernel_features(z, lagged), p["kernel_points"], p["kernel_scale"])
-                if "side_basis" in p:
-                    km = km + self._side_kernel(x - p["mean_x"], hc, p)
-                g_out = km @ p["kernel_alpha"]
-                y = y + (g_out @ p["kernel_out"] if "kernel_out" in p else g_out)
-            if "anchor_mask" in p:
-                src = p.get("anchor_index", p["y_index"])
-                y = y + p["anchor_mask"] * rows_in[:, src].to(y.dtype) + p["anchor_const"]
             rows = flat_out[idx]
-            rows[:, p["y_index"]] = y.to(out.dtype)
+            rows[:, p["y_index"]] = self._predict(g, p, flat_in[idx], body, history, idx).to(out.dtype)
             flat_out[idx] = rows
         return out
+
+    def _predict(self, g: str, p: dict[str, torch.Tensor], rows_in: torch.Tensor, body: torch.Tensor,
+                 history: torch.Tensor | None, idx: torch.Tensor) -> torch.Tensor:
+        """(b, Dy) garment ``g``'s base at its garment pixels for the flat body images ``rows_in`` (b, V*3*H*W),
+        frames ``idx`` of the batch ``body`` / ``history``; ``p`` its buffers by field."""
+        x = rows_in[:, p["x_index"]].to(p["basis"].dtype)
+        z = (x - p["mean_x"]) @ p["basis"]
+        y = z @ p["weight"] + p["mean_y"]
+        if "kernel_alpha" in p:
+            lagged = []
+            if self.lags(g):
+                lags = self.lags(g)
+                h = self._check_history(g, history, body, lags)[idx]
+                lagged = [(h[:, j].reshape(len(idx), -1)[:, p["x_index"]].to(z.dtype) - p["mean_x"]) @ p["basis"]
+                          for j in range(len(lags))]
+            km = _rbf(kernel_features(z, lagged), p["kernel_points"], p["kernel_scale"])
+            g_out = km @ p["kernel_alpha"]
+            y = y + (g_out @ p["kernel_out"] if "kernel_out" in p else g_out)
+        if "anchor_mask" in p:
+            src = p.get("anchor_index", p["y_index"])
+            y = y + p["anchor_mask"] * rows_in[:, src].to(y.dtype) + p["anchor_const"]
+        return y

@@ -47,6 +47,9 @@ class TransferNet(nn.Module):
                               cfg.refine.body_attention, grid if cfg.refine.cross_pos else 0)
         self.decoder = Decoder(dim, grid, stride, cfg.decoder)
         self.ridge: RidgeBase | None = RidgeBase.from_config(cfg) if cfg.base == "ridge" else None
+        # "auto" is set from the training residual before training (train.trainer); saved with the weights
+        scale = 1.0 if cfg.residual_scale == "auto" else float(cfg.residual_scale)
+        self.register_buffer("residual_scale", torch.tensor(scale))
 
     def check_images(self, x: torch.Tensor, name: str) -> None:
         """Raise :class:`SkinfreeError` unless ``x`` is (N, 3, S, S) with S the network's image size."""
@@ -93,7 +96,9 @@ class TransferNet(nn.Module):
                 garment_tokens = self.encode_garment(template)
         b = self.encode_body(body)
         g = self.refine(garment_tokens, b)
-        return (template if base is None else base) + self.decoder(g)
+        base = template if base is None else base
+        pixels = torch.cat([template, body, base], 1) if self.decoder.skip is not None else None
+        return base + self.residual_scale * self.decoder(g, pixels)
 
     def num_parameters(self, trainable_only: bool = False) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
@@ -139,13 +144,14 @@ def template_groups(template: torch.Tensor, names: list[str] | None) -> tuple[to
 
 def predict_views(net: nn.Module, template: torch.Tensor, body: torch.Tensor,
                   garment_tokens: torch.Tensor | None = None, names: list[str] | None = None,
-                  history: torch.Tensor | None = None) -> torch.Tensor:
+                  history: torch.Tensor | None = None, base: torch.Tensor | None = None) -> torch.Tensor:
     """Run ``net`` on multi-view batches: template/body (B, V, 3, H, W) -> prediction (B, V, 3, H, W).
 
     ``garment_tokens`` may be (V, M, D) (one garment, cached) and is then repeated over the batch;
     ``names`` (B garment names) lets frames of one garment share one template encoding; a network with a
     ridge base needs them (its base is per garment). ``history`` (B, L, V, 3, H, W): the body images of
-    earlier frames a base fitted with ``model.base_history`` takes.
+    earlier frames a base fitted with ``model.base_history`` takes. ``base`` (B, V, 3, H, W): the base images
+    to add the residual to instead of the network's own ridge (training over cross-fitted bases).
     """
     if template.ndim != 5 or body.ndim != 5:
         raise SkinfreeError(f"expected (B, V, 3, H, W) images, got {tuple(template.shape)} and {tuple(body.shape)}")
@@ -157,8 +163,9 @@ def predict_views(net: nn.Module, template: torch.Tensor, body: torch.Tensor,
     elif garment_tokens is None:
         groups = template_groups(template, names)
     ridge = getattr(getattr(net, "module", net), "ridge", None)
-    base = None
-    if ridge is not None:
+    if base is not None:
+        base = fold_views(base)
+    elif ridge is not None:
         if names is None or len(names) != bsz:
             raise SkinfreeError("a network with a ridge base needs the garment name of every frame")
         base = fold_views(ridge(names, body, history))

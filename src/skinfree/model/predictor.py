@@ -50,14 +50,17 @@ class TransferPredictor:
         device: where the networks run.
         precision: ``fp32``, or ``bf16``: the networks run under bfloat16 autocast, while the ridge base and
             the sum base + residual stay in fp32 (bf16's 8 bits would put millimetres of error into positions).
+        base_only: predict each network's base alone (its ridge, or the template image), without the
+            network's residual: what the learned part adds is the difference.
     """
 
     PRECISIONS = ("fp32", "bf16")
 
     def __init__(self, models: dict[str, TransferNet], config: Any = None, device: str | torch.device = "cpu",
-                 precision: str = "fp32") -> None:
+                 precision: str = "fp32", base_only: bool = False) -> None:
         if not models:
             raise SkinfreeError("a TransferPredictor needs at least one network")
+        self.base_only = bool(base_only)
         if precision not in self.PRECISIONS:
             raise SkinfreeError(f"unknown precision {precision!r} (known: {', '.join(self.PRECISIONS)})")
         self.precision = precision
@@ -135,6 +138,9 @@ class TransferPredictor:
             hist = (history or {}).get(m)
             hist = None if hist is None else hist.to(self.device, torch.float32)
             base = None if net.ridge is None else fold_views(net.ridge([template] * bsz, body, hist))
+            if self.base_only:
+                out[m] = unfold_views(fold_views(t_b) if base is None else base, views)
+                continue
             with self._autocast():  # base + residual: an fp32 base plus a bf16 residual adds in fp32
                 pred = net(fold_views(t_b), fold_views(body), tok_b, None, base)
             out[m] = unfold_views(pred.float(), views)

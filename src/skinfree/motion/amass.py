@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from skinfree.errors import SkinfreeError
 from skinfree.io import load_npz
 from skinfree.motion.bvh import BVH_TO_WORLD
-from skinfree.motion.retarget import SourceMotion
+from skinfree.motion.source import SourceMotion
 
 SMPL_JOINTS = [
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",

@@ -17,7 +17,7 @@ import numpy as np
 
 from skinfree.errors import SkinfreeError
 from skinfree.io import read_text
-from skinfree.motion.retarget import SourceMotion
+from skinfree.motion.source import SourceMotion
 
 _CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _NUM = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
@@ -167,6 +167,12 @@ def _parse_joint(tk: _Tokens, name: str, parent: int, joints: list[BvhJoint]) ->
         if tok == "JOINT":
             child, _ = tk.next("joint name")
             if any(j.name == child for j in joints):
+                a = me
+                while a >= 0 and joints[a].name != child:
+                    a = joints[a].parent
+                if a >= 0:  # the name of an enclosing joint: a joint cycle
+                    raise SkinfreeError(f"{tk.where}: line {line}: joint {child!r} is nested inside itself "
+                                        f"(a joint cycle)")
                 raise SkinfreeError(f"{tk.where}: line {line}: joint name {child!r} appears twice")
             _parse_joint(tk, child, me, joints)
         elif tok == "End":
@@ -283,7 +289,7 @@ BVH_TO_WORLD = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
 
 
 def bvh_to_source(bvh: BvhMotion):
-    """The motion as a :class:`~skinfree.motion.retarget.SourceMotion` in our axes (z up, faces -y).
+    """The motion as a :class:`~skinfree.motion.source.SourceMotion` in our axes (z up, faces -y).
 
     Rotations are conjugated by the axis change (``C R C^T``), offsets and translations rotated (``C t``);
     lengths stay in file units (the retargeting scales by leg length).

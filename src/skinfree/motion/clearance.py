@@ -26,12 +26,15 @@ _TRUNK = ("root", "pelvis", "spine", "upperleg01", "upperleg02", "breast")
 @dataclass
 class ArmClearance:
     """What :func:`clear_arms` did: per side {"L", "R"} the smallest forearm-trunk gap before and after (mm),
-    the largest added turn (degrees) and the number of frames changed."""
+    the largest added turn (degrees) and the number of frames changed; the gap it aimed for (mm) and its
+    turn limit (degrees)."""
 
     gap_before_mm: dict[str, float]
     gap_after_mm: dict[str, float]
     max_turn_deg: dict[str, float]
     frames_changed: dict[str, int]
+    target_mm: float = 20.0
+    limit_deg: float = 40.0
 
 
 def _masks(body, side: str) -> tuple[np.ndarray, np.ndarray]:
@@ -113,7 +116,7 @@ def clear_arms(
     """
     poses = np.asarray(poses, np.float64)
     verts = _posed(body, poses, trans)
-    report = ArmClearance({}, {}, {}, {})
+    report = ArmClearance({}, {}, {}, {}, target_mm=1000.0 * clearance, limit_deg=max_deg)
     for side in ("L", "R"):
         bone = f"upperarm01.{side}"
         if bone not in body.bone_names:

@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from skinfree.errors import SkinfreeError
 from skinfree.io import read_text
-from skinfree.motion.retarget import SourceMotion
+from skinfree.motion.source import SourceMotion
 
 DEEPMIMIC_JOINTS = [
     "root", "chest", "neck", "right_hip", "right_knee", "right_ankle", "right_shoulder", "right_elbow",

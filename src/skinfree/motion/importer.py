@@ -16,14 +16,10 @@ from skinfree.motion.amass import is_amass_npz, read_amass
 from skinfree.motion.bvh import bvh_to_source, read_bvh
 from skinfree.motion.clip import MotionClip
 from skinfree.motion.deepmimic import is_deepmimic_file, read_deepmimic
-from skinfree.motion.retarget import (
-    JointMap,
-    RetargetReport,
-    SourceMotion,
-    choose_builtin_map,
-    load_joint_map,
-    retarget,
-)
+from skinfree.motion.joint_maps import JointMap, choose_builtin_map, load_joint_map
+from skinfree.motion.retarget import retarget
+from skinfree.motion.retarget_report import RetargetReport
+from skinfree.motion.source import SourceMotion
 from skinfree.motion.variants import apply_variant, split_variant
 
 _MOCAP_PACKAGE = "skinfree.motion.mocap"
@@ -77,7 +73,7 @@ def load_source(spec: str | os.PathLike) -> SourceMotion:
     base, mirror, speed = split_variant(s)
     if base != s:
         return apply_variant(load_source(base), mirror=mirror, speed=speed)
-    if s in builtin_mocap_names() and not Path(s).exists():
+    if s in builtin_mocap_names():  # a built-in name holds no path separator or suffix: never a file's
         s = str(builtin_mocap_path(s))
     p = Path(s)
     if p.suffix.lower() == ".bvh":
@@ -131,6 +127,7 @@ def import_motion(
     name: str | None = None,
     mirror: bool = False,
     speed: float = 1.0,
+    rest_frame: int | None = None,
 ) -> tuple[MotionClip, RetargetReport]:
     """Import a motion-capture clip retargeted onto anny.
 
@@ -146,6 +143,8 @@ def import_motion(
         name: clip name (default: the file stem, with any variant suffix).
         mirror, speed: take the clip's left/right mirror image and/or play it ``speed`` times as fast (as the
             ``~mirror`` / ``~speed<f>`` suffixes do); ``start`` and ``end`` count in the variant's time.
+        rest_frame: the source frame (0-based) in which the rig stands in its rest pose, for rigs whose zero
+            pose is none (see :mod:`skinfree.motion.rest_pose`); None: the zero pose.
 
     Returns:
         (clip, report): poses (T, 104, 3) axis-angle radians (anny ``local-ref``), root translation (T, 3)
@@ -162,7 +161,7 @@ def import_motion(
         src = apply_variant(src, mirror=mirror, speed=speed)
     jm = joint_map_for(src, map_path)
     clip, report = retarget(src, body, jm, fps=fps, start=start, end=end, ramp_s=ramp_s, name=name,
-                             arm_clearance=arm_clearance)
+                             arm_clearance=arm_clearance, rest_frame=rest_frame)
     for w in report.warnings:
         warnings.warn(w, MotionImportWarning, stacklevel=2)
     return clip, report
@@ -199,23 +198,43 @@ def resolve_clip(spec: str | os.PathLike, body, **import_kw) -> tuple[MotionClip
     )
 
 
-def motion_info(spec: str | os.PathLike) -> list[str]:
-    """Lines describing a motion: an imported or generated clip ``.npz``, a ``.bvh``, an AMASS ``.npz`` or a
-    built-in clip name. Imported clips end with their ``retarget error: ...`` line."""
+def _source_info(spec: str | os.PathLike) -> list[str]:
+    src = load_source(spec)
+    try:
+        jm = joint_map_for(src).name
+    except SkinfreeError:
+        jm = "none fits (pass --map)"
+    return [
+        f"file: {src.source or spec}",
+        f"format: {src.format}",
+        f"frames: {src.num_frames}",
+        f"fps: {src.fps:g}",
+        f"duration: {src.num_frames / src.fps:.2f} s",
+        f"joints: {len(src.joint_names)} (built-in map: {jm})",
+    ]
+
+
+def _report_lines(report: RetargetReport) -> list[str]:
+    lines = [f"source: {report.source} (map {report.map_name}"
+             + (f", rest pose: frame {report.rest_frame})" if report.rest_frame is not None else ")")]
+    if np.isfinite(report.raw_median_deg):
+        lines.append(f"bone directions taken literally (trunk, collars, feet keep anny's rest placement): "
+                     f"median {report.raw_median_deg:.1f} deg, p95 {report.raw_p95_deg:.1f} deg")
+    return lines + report.lines()
+
+
+def motion_info(spec: str | os.PathLike, body=None, **import_kw) -> list[str]:
+    """Lines describing a motion: an imported or generated clip ``.npz``, a ``.bvh``, an AMASS ``.npz``, a
+    DeepMimic file or a built-in clip name. Imported clips end with their ``retarget error: ...`` and ``twist
+    error: ...`` lines and list the warnings of their import (``warning: ...``). A motion-capture source is
+    described as read and, given the anny ``body``, retargeted with ``import_kw`` (as :func:`import_motion`)
+    and measured the same way; its warnings are issued as :class:`MotionImportWarning`."""
     if is_mocap_source(spec):
-        src = load_source(spec)
-        try:
-            jm = joint_map_for(src).name
-        except SkinfreeError:
-            jm = "none fits (pass --map)"
-        return [
-            f"file: {src.source or spec}",
-            f"format: {src.format}",
-            f"frames: {src.num_frames}",
-            f"fps: {src.fps:g}",
-            f"duration: {src.num_frames / src.fps:.2f} s",
-            f"joints: {len(src.joint_names)} (built-in map: {jm})",
-        ]
+        lines = _source_info(spec)
+        if body is not None:
+            _, report = import_motion(spec, body, **import_kw)
+            lines += _report_lines(report)
+        return lines
     p = Path(spec)
     clip = MotionClip.load(p)
     z = load_npz(p)
@@ -227,14 +246,6 @@ def motion_info(spec: str | os.PathLike) -> list[str]:
         f"duration: {clip.num_frames / clip.fps:.2f} s",
         f"bones: {len(clip.bone_names)}",
     ]
-    if report is not None:
-        lines.append(f"source: {report.source} (map {report.map_name})")
-        if np.isfinite(report.raw_median_deg):
-            lines.append(f"bone directions taken literally (trunk, collars, feet keep anny's rest placement): "
-                         f"median {report.raw_median_deg:.1f} deg, p95 {report.raw_p95_deg:.1f} deg")
-        if (line := report.format_clearance()) is not None:
-            lines.append(line)
-        lines.append(report.format())
-    else:
-        lines.append("source: not an imported clip (no retarget report)")
-    return lines
+    if report is None:
+        return lines + ["source: not an imported clip (no retarget report)"]
+    return lines + _report_lines(report) + [f"warning: {w}" for w in report.warnings]

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from skinfree.errors import SkinfreeError
-from skinfree.motion.retarget import SourceMotion
+from skinfree.motion.source import SourceMotion
 
 # our axes put the body's left at +x: the mirror is the reflection x -> -x
 _REFLECT = np.diag([-1.0, 1.0, 1.0])

@@ -48,16 +48,10 @@ class BenchMethod:
 
 def _methods() -> dict[str, BenchMethod]:
     from skinfree.baselines.ablations import NETWORK_ABLATIONS
+    from skinfree.baselines.registry import BASELINES
 
-    ms = [
-        BenchMethod("ours", "skinfree (ours)", "train", "ours"),
-        BenchMethod("lbs", "LBS + displacement", "baseline", "lbs", networks=0),
-        BenchMethod("mlp3d", "3D MLP", "baseline", "mlp3d", networks=0),
-        BenchMethod("gcn3d", "3D GCN", "baseline", "gcn3d", networks=0),
-        BenchMethod("it_lbs", "IT + LBS", "baseline", "it_lbs"),
-        BenchMethod("lbs_it", "LBS + IT", "baseline", "lbs_it"),
-        BenchMethod("auto_uv", "Auto-UV", "baseline", "auto_uv"),
-    ]
+    ms = [BenchMethod("ours", "skinfree (ours)", "train", "ours")]
+    ms += [BenchMethod(n, b.label, "baseline", n, networks=b.networks) for n, b in BASELINES.items()]
     labels = {"no_body_attn": "w/o Body Attn.", "resnet_encoder": "ResNet Encoder",
               "template_base": "w/o ridge base", "no_kernel": "w/o kernel (linear anchored ridge base)",
               "no_anchor": "w/o kernel or pixel anchor (plain ridge base)",
@@ -70,7 +64,8 @@ def _methods() -> dict[str, BenchMethod]:
 
 
 METHODS = _methods()
-IMAGE_BASELINES = ("it_lbs", "lbs_it", "auto_uv")
+# the baselines that train image-transfer networks with the benchmark's training config
+IMAGE_BASELINES = tuple(m.name for m in METHODS.values() if m.kind == "baseline" and m.networks)
 
 
 @dataclass
@@ -248,67 +243,103 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     ``jobs`` worker processes of ``threads`` torch threads each (default: the cores shared out). More
     threads than free cores makes torch's spinning thread pool very slow, so share a busy machine by jobs.
     """
-    from tqdm import tqdm
-
     from skinfree.data.dataset import GarmentDataset
     from skinfree.eval.evaluate import summarize
-    from skinfree.eval.methods import Method, fusion_ablation_methods, prediction_path, safe_label
+    from skinfree.eval.methods import fusion_ablation_methods
     from skinfree.pipeline.evaluate import evaluate_and_report
+    from skinfree.threads import default_threads, set_threads
 
     cfg = cfg or BenchmarkConfig()
     cfg.validate()
     if jobs < 1:
         raise SkinfreeError("jobs must be >= 1")
+    if threads is not None and threads < 1:
+        raise SkinfreeError(f"--threads must be >= 1, got {threads}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     logging.getLogger("skinfree").setLevel(logging.WARNING)
     t_start = time.perf_counter()
-    seconds: dict[str, float] = {}
     summary_path = out / "summary.json"
-    if summary_path.exists():
-        seconds = dict(read_json(summary_path).get("seconds", {}))
+    seconds: dict[str, float] = dict(read_json(summary_path).get("seconds", {})) if summary_path.exists() else {}
 
-    # 1. ground truth
-    if cfg.data is None:
-        from skinfree.data.generate import generate
-
-        data = out / "data"
-        t0 = time.perf_counter()
-        s = generate(cfg.preset, data, jobs=jobs, progress=progress)
-        if s["failed"]:
-            raise SkinfreeError(f"simulation failed for {', '.join(s['failed'])}: see {data}/clips/*.failed.json")
-        seconds["simulate"] = seconds.get("simulate", 0.0) + time.perf_counter() - t0
-    else:
-        data = Path(cfg.data)
+    data = _ground_truth(out, cfg, jobs, progress, seconds)
     ds = GarmentDataset(data)
-    garments = cfg.garments or ds.template_names
+    garments = _check_garments(ds, cfg.garments or ds.template_names)
+    methods = [METHODS[n] for n in cfg.methods]
+    folders = {(m.name, g): out / "models" / g / m.name for m in methods for g in garments}
+    runner = _UnitRunner(out, cfg, seconds, jobs, threads or default_threads(jobs), progress)
+
+    # 2. models
+    runner.run(_training_units(methods, garments, folders, data, cfg), "training", _train_unit)
+
+    # 3. predictions (cached; stale ones of a retrained model are dropped first)
+    report = out / "report"
+    eval_methods = _eval_methods(methods, garments, folders, cfg)
+    all_methods = eval_methods + (fusion_ablation_methods(eval_methods[0]) if cfg.fusion_ablation else [])
+    test = {g: ds.clip_ids(split="test", template=g) for g in garments}
+    runner.run(_prediction_units(all_methods, test, data, report), "predicting", _predict_unit)
+
+    # 4. metrics and report (every prediction is cached by now); the evaluation runs in this process alone
+    t0 = time.perf_counter()
+    set_threads(threads)
+    res, _ = evaluate_and_report(eval_methods, data, report, fusion_ablation=cfg.fusion_ablation, images=cfg.images,
+                                 progress=progress, templates=list(garments))
+    seconds["evaluate"] = time.perf_counter() - t0
+    metrics = summarize(res, all_methods)
+    summary = _save_summary(out, cfg, seconds, metrics, total=time.perf_counter() - t_start)
+    write_results(out / "results.json", metrics, methods, seconds, all_methods)
+    return summary
+
+
+def _ground_truth(out: Path, cfg: BenchmarkConfig, jobs: int, progress: bool, seconds: dict[str, float]) -> Path:
+    """Stage 1: the dataset folder, ``cfg.data`` or the preset simulated (or finished) into ``OUT/data``."""
+    if cfg.data is not None:
+        return Path(cfg.data)
+    from skinfree.data.generate import generate
+
+    data = out / "data"
+    t0 = time.perf_counter()
+    s = generate(cfg.preset, data, jobs=jobs, progress=progress)
+    if s["failed"]:
+        raise SkinfreeError(f"simulation failed for {', '.join(s['failed'])}: see {data}/clips/*.failed.json")
+    seconds["simulate"] = seconds.get("simulate", 0.0) + time.perf_counter() - t0
+    return data
+
+
+def _check_garments(ds, garments: list[str]) -> list[str]:
+    """``garments``, once each is a garment of dataset ``ds`` whose every planned clip is simulated."""
     missing = sorted(set(garments) - set(ds.template_names))
     if missing:
-        raise SkinfreeError(f"dataset {data} has no garment {missing[0]!r} (it has {', '.join(ds.template_names)})")
+        raise SkinfreeError(f"dataset {ds.root} has no garment {missing[0]!r} (it has {', '.join(ds.template_names)})")
     for g in garments:
         planned = [c for c, info in ds.planned_clips.items() if info["template"] == g]
         unfinished = sorted(set(planned) - set(ds.clip_ids(split=None, template=g)))
         if unfinished:
-            raise SkinfreeError(f"{len(unfinished)} of the {len(planned)} clips of {g!r} in {data} are not "
+            raise SkinfreeError(f"{len(unfinished)} of the {len(planned)} clips of {g!r} in {ds.root} are not "
                                 f"simulated yet (e.g. {unfinished[0]}); finish them with skinfree data generate")
+    return list(garments)
 
-    methods = [METHODS[n] for n in cfg.methods]
-    folders = {(m.name, g): out / "models" / g / m.name for m in methods for g in garments}
-    ctx = get_context("spawn")
-    from skinfree.threads import default_threads, set_threads
 
-    if threads is not None and threads < 1:
-        raise SkinfreeError(f"--threads must be >= 1, got {threads}")
-    eval_threads = threads  # the evaluation runs in this process alone
-    threads = threads or default_threads(jobs)
+class _UnitRunner:
+    """Runs units of work in ``jobs`` spawned worker processes of ``threads`` torch threads each, longest first,
+    adding each unit's seconds to ``seconds`` and saving the summary as each one ends."""
 
-    def run_units(units: list[tuple[str, tuple, float]], desc: str, fn) -> None:
+    def __init__(self, out: Path, cfg: BenchmarkConfig, seconds: dict[str, float], jobs: int, threads: int,
+                 progress: bool) -> None:
+        self.out, self.cfg, self.seconds = out, cfg, seconds
+        self.jobs, self.threads, self.progress = jobs, threads, progress
+
+    def run(self, units: list[tuple[str, tuple, float]], desc: str, fn) -> None:
+        """Call ``fn(*args)`` for each unit ``(key, args, weight)``; ``weight`` (rough seconds) paces the bar."""
+        from tqdm import tqdm
+
         if not units:
             return
-        bar = tqdm(total=sum(w for _, _, w in units), desc=desc, unit="", disable=not progress,
+        bar = tqdm(total=sum(w for _, _, w in units), desc=desc, unit="", disable=not self.progress,
                    bar_format="{l_bar}{bar}| {elapsed}<{remaining} {postfix}", dynamic_ncols=True)
         units = sorted(units, key=lambda u: -u[2])  # longest first packs the workers best
-        with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(threads,)) as pool:
+        with ProcessPoolExecutor(self.jobs, mp_context=get_context("spawn"), initializer=_worker_init,
+                                 initargs=(self.threads,)) as pool:
             pending = {pool.submit(fn, *args): (key, w) for key, args, w in units}
             try:
                 while pending:
@@ -316,19 +347,22 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
                     for f in done:
                         key, w = pending.pop(f)
                         try:
-                            seconds[key] = seconds.get(key, 0.0) + f.result()
+                            self.seconds[key] = self.seconds.get(key, 0.0) + f.result()
                         except SkinfreeError as e:
                             raise SkinfreeError(f"{key}: {e}") from None
                         bar.update(w)
                         bar.set_postfix_str(key)
-                        _save_summary(out, cfg, seconds, None)
+                        _save_summary(self.out, self.cfg, self.seconds, None)
             except BaseException:
                 for f in pending:
                     f.cancel()
                 raise
         bar.close()
 
-    # 2. models
+
+def _training_units(methods: list[BenchMethod], garments: list[str], folders: dict, data: Path,
+                    cfg: BenchmarkConfig) -> list[tuple[str, tuple, float]]:
+    """Stage 2's units: every method on every garment not trained yet with the settings asked for now."""
     units = []
     for m in methods:
         for g in garments:
@@ -338,51 +372,47 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
             done = m.kind == "baseline" and (folder / "baseline.json").exists()
             weight = 1 if done else 30 + 120 * m.networks  # rough seconds, to weight the bar
             units.append((f"train {g} {m.name}", (m.name, g, str(data), str(folder), cfg), weight))
-    run_units(units, "training", _train_unit)
+    return units
 
-    # 3. predictions (cached; stale ones of a retrained model are dropped first)
-    report = out / "report"
-    fp_path = report / "fingerprints.json"
-    old_fp = read_json(fp_path) if fp_path.exists() else {}
-    new_fp: dict[str, str | None] = dict(old_fp)  # other garments' entries stay
-    test = {g: ds.clip_ids(split="test", template=g) for g in garments}
-    eval_methods: list[Method] = []
+
+def _eval_methods(methods: list[BenchMethod], garments: list[str], folders: dict, cfg: BenchmarkConfig) -> list:
+    """The :class:`~skinfree.eval.methods.Method` of each benchmark method, one folder per garment; ours first."""
+    from skinfree.eval.methods import Method
+
+    out = []
     for m in methods:
         parts = {g: folders[(m.name, g)] for g in garments}
         kind = "ours" if m.kind == "train" else "baseline"
-        eval_methods.append(Method(m.label, kind, parts[garments[0]], m.role, templates=list(garments), parts=parts,
-                                   fusion_overrides=list(cfg.fusion_overrides) if kind == "ours" else []))
-    ours = eval_methods[0]
-    all_methods = list(eval_methods)
-    if cfg.fusion_ablation:
-        all_methods += fusion_ablation_methods(ours)
+        out.append(Method(m.label, kind, parts[garments[0]], m.role, templates=list(garments), parts=parts,
+                          fusion_overrides=list(cfg.fusion_overrides) if kind == "ours" else []))
+    return out
+
+
+def _prediction_units(all_methods: list, test: dict[str, list[str]], data: Path,
+                      report: Path) -> list[tuple[str, tuple, float]]:
+    """Stage 3's units: the test clips (``test``: garment -> clip ids) each method has no cached prediction of;
+    a model whose fingerprint changed has its cached predictions removed first (``REPORT/fingerprints.json``)."""
+    from skinfree.eval.methods import prediction_path, safe_label
+
+    fp_path = report / "fingerprints.json"
+    old_fp = read_json(fp_path) if fp_path.exists() else {}
+    new_fp: dict[str, str | None] = dict(old_fp)  # other garments' entries stay
     units = []
     for m in all_methods:
-        for g in garments:
+        for g, clips in test.items():
             key = f"{m.label}|{g}"
             new_fp[key] = fingerprint(m.parts[g], m.fusion, m.fusion_overrides)
             if new_fp[key] is None:
                 raise SkinfreeError(f"{m.parts[g]} is not a finished model")
             if old_fp.get(key) != new_fp[key]:
-                for cid in test[g]:
+                for cid in clips:
                     prediction_path(report, m.label, cid).unlink(missing_ok=True)
-            todo = [c for c in test[g] if not prediction_path(report, m.label, c).exists()]
+            todo = [c for c in clips if not prediction_path(report, m.label, c).exists()]
             if todo:
                 w = len(todo) * (20 if m.kind == "ours" or m.role in IMAGE_BASELINES else 1)
                 units.append((f"predict {g} {safe_label(m.label)}", (m.to_json(), str(data), str(report), todo), w))
     atomic_write_json(fp_path, new_fp)
-    run_units(units, "predicting", _predict_unit)
-
-    # 4. metrics and report (every prediction is cached by now)
-    t0 = time.perf_counter()
-    set_threads(eval_threads)
-    res, _ = evaluate_and_report(eval_methods, data, report, fusion_ablation=cfg.fusion_ablation, images=cfg.images,
-                                 progress=progress, templates=list(garments))
-    seconds["evaluate"] = time.perf_counter() - t0
-    metrics = summarize(res, all_methods)
-    summary = _save_summary(out, cfg, seconds, metrics, total=time.perf_counter() - t_start)
-    write_results(out / "results.json", metrics, methods, seconds, all_methods)
-    return summary
+    return units
 
 
 def write_results(path: Path, metrics: dict, methods: list[BenchMethod], seconds: dict,

@@ -16,12 +16,14 @@ import torch
 
 from skinfree.errors import SkinfreeError
 
-# Rows are the camera's x (right), y (down), z (forward) axes written in world coordinates.
-# The camera framing every stage renders with (a run records it in RUN/dataset.json): full field of view in
-# degrees, and the fraction of the image left free around the garment.
+# The images every stage renders unless told otherwise (a run records its own in RUN/dataset.json): square
+# image side in pixels (``render.image_size``), full field of view in degrees, and the fraction of the image
+# left free around the garment.
+IMAGE_SIZE = 64
 FOV_DEG = 30.0
 MARGIN = 0.05
 
+# Rows are the camera's x (right), y (down), z (forward) axes written in world coordinates.
 _FRONT_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # on -y looking +y
 _BACK_AXES = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])  # on +y looking -y
 
@@ -99,7 +101,7 @@ class Camera:
         d = d_cam @ self.rotation  # = R^T d_cam per pixel
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
-    def with_resolution(self, height: int, width: int | None = None) -> "Camera":
+    def with_image_size(self, height: int, width: int | None = None) -> "Camera":
         """The same view at another image size (intrinsics scaled; framing unchanged)."""
         width = height if width is None else width
         s = np.diag([width / self.width, height / self.height, 1.0])
@@ -125,7 +127,7 @@ class Camera:
 
 def front_back_cameras(
     vertices: np.ndarray | torch.Tensor,
-    resolution: int = 256,
+    image_size: int = IMAGE_SIZE,
     fov_deg: float = FOV_DEG,
     margin: float = MARGIN,
 ) -> list[Camera]:
@@ -138,7 +140,7 @@ def front_back_cameras(
 
     Args:
         vertices: (N, 3) metres.
-        resolution: square image size in pixels.
+        image_size: square image side in pixels.
         fov_deg: full field of view (both axes).
         margin: free border as a fraction of the image half-size, in [0, 0.5).
 
@@ -151,8 +153,8 @@ def front_back_cameras(
         raise SkinfreeError(f"cannot frame cameras: vertices must be a non-empty (N, 3) array, got {v.shape}")
     if not np.isfinite(v).all():
         raise SkinfreeError("cannot frame cameras: vertices hold non-finite values")
-    if int(resolution) < 1:
-        raise SkinfreeError(f"resolution must be a positive number of pixels, got {resolution}")
+    if int(image_size) < 1:
+        raise SkinfreeError(f"image_size must be a positive number of pixels, got {image_size}")
     if not 0.0 < fov_deg < 170.0:
         raise SkinfreeError(f"fov_deg must be in (0, 170), got {fov_deg}")
     if not 0.0 <= margin < 0.5:
@@ -163,7 +165,7 @@ def front_back_cameras(
     c = (lo + hi) / 2
     t = math.tan(math.radians(fov_deg) / 2) * (1.0 - margin)
     lateral = np.maximum(np.abs(v[:, 0] - c[0]), np.abs(v[:, 2] - c[2]))
-    res = int(resolution)
+    res = int(image_size)
     f = (res / 2) / math.tan(math.radians(fov_deg) / 2)
     k = np.array([[f, 0.0, res / 2], [0.0, f, res / 2], [0.0, 0.0, 1.0]])
     cams = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from skinfree.errors import SkinfreeError
-from skinfree.render.cameras import FOV_DEG, MARGIN
+from skinfree.render.cameras import FOV_DEG, IMAGE_SIZE, MARGIN
 
 
 @dataclass
@@ -19,7 +19,7 @@ class RenderConfig:
         margin: free border around the nearest-fitting garment, a fraction of the image half-size.
     """
 
-    image_size: int = 64
+    image_size: int = IMAGE_SIZE
     fov_deg: float = FOV_DEG
     margin: float = MARGIN
 

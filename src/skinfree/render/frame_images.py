@@ -16,6 +16,7 @@ import torch
 
 from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_path
+from skinfree.render.cameras import IMAGE_SIZE
 from skinfree.render.image_dataset import RenderCache
 
 # Written per frame: (item key, file stem). Template images are constant per template: contact sheet only.
@@ -61,9 +62,9 @@ def render_frame_images(
     clip: str,
     frame: int,
     out_dir: str | os.PathLike,
-    resolution: int = 256,
+    image_size: int = IMAGE_SIZE,
 ) -> list[Path]:
-    """Write the images of ``frame`` of ``clip`` to ``out_dir``.
+    """Write the images of ``frame`` of ``clip`` to ``out_dir``, ``image_size`` pixels square.
 
     Files: ``<view>_<body|target>_<pos|nrm>.png`` for views front and back (8 files) and
     ``contact_sheet.png``. Builds (and caches under ``<dataset>/render_cache``) whatever rasters, encoding
@@ -72,7 +73,7 @@ def render_frame_images(
     Returns:
         The paths written, contact sheet last.
     """
-    cache = RenderCache(dataset_dir, resolution=resolution)
+    cache = RenderCache(dataset_dir, image_size)
     if clip not in cache.dataset.planned_clips:
         known = ", ".join(sorted(cache.dataset.clip_ids())[:5]) or "none finished"
         raise SkinfreeError(f"dataset {cache.dataset.root} has no clip {clip!r} (e.g. {known})")

@@ -12,7 +12,7 @@ Everything slow is computed once and kept in ``<dataset>/render_cache/`` (all wr
 Images are made per item from the cached vertex attributes by one gather through the fixed rasters
 (~1 ms), so an epoch never poses a body, recomputes a normal or re-rasterises a mesh. Per-vertex caching
 rather than per-pixel: at 256 px a frame's images take 3 MB even in float16 (a 100-clip dataset: tens of GB),
-while its vertex attributes take ~0.2 MB at any resolution and keep full float32 precision.
+while its vertex attributes take ~0.2 MB at any image size and keep full float32 precision.
 """
 
 from __future__ import annotations
@@ -27,13 +27,12 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from skinfree.body import get_body
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.geometry.frames import to_body_frame
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_path, atomic_write_json, read_json
-from skinfree.render.cameras import FOV_DEG, MARGIN, Camera, front_back_cameras
+from skinfree.render.cameras import FOV_DEG, IMAGE_SIZE, MARGIN, Camera, front_back_cameras
 from skinfree.render.encoding import PositionEncoding, encode_normals
 from skinfree.render.raster import TemplateRaster, mesh_fingerprint, rasterize_template
 from skinfree.render.renderer import AttributeRenderer
@@ -54,7 +53,7 @@ def body_vertex_subset(rest_body: np.ndarray | torch.Tensor, faces, cameras: lis
     """(S,) int64 sorted ids of the body vertices any raster of these cameras can use.
 
     The corners of every triangle in front of the cameras whose projected bounding box meets the image
-    rectangle: a superset of the corners of every covered triangle, at any resolution (the framing of a
+    rectangle: a superset of the corners of every covered triangle, at any image size (the framing of a
     view does not depend on its pixel count).
     """
     v = torch.as_tensor(np.asarray(rest_body) if not torch.is_tensor(rest_body) else rest_body, dtype=torch.float64)
@@ -129,11 +128,11 @@ class ClipAttributes:
 
 
 class RenderCache:
-    """Rasters, cameras, encoding and per-clip attributes of one dataset at one resolution.
+    """Rasters, cameras, encoding and per-clip attributes of one dataset at one image size.
 
     Args:
         dataset: a :class:`~skinfree.data.GarmentDataset` or its folder.
-        resolution: square image size in pixels (paper: 256; CPU training e.g. 64 or 128).
+        image_size: square image side in pixels (``render.image_size``; the paper's 256, the CPU config's 64).
         fov_deg, margin: camera framing (see :func:`front_back_cameras`).
         encoding: force this position encoding instead of the dataset's (e.g. the one a model was trained with).
     """
@@ -141,15 +140,15 @@ class RenderCache:
     def __init__(
         self,
         dataset,
-        resolution: int = 256,
+        image_size: int = IMAGE_SIZE,
         fov_deg: float = FOV_DEG,
         margin: float = MARGIN,
         encoding: PositionEncoding | None = None,
     ) -> None:
         self.dataset = dataset if isinstance(dataset, GarmentDataset) else GarmentDataset(dataset)
-        self.resolution = int(resolution)
-        if self.resolution < 4:
-            raise SkinfreeError(f"resolution must be at least 4 pixels, got {resolution}")
+        self.image_size = int(image_size)
+        if self.image_size < 4:
+            raise SkinfreeError(f"image_size must be at least 4 pixels, got {image_size}")
         self.fov_deg, self.margin = float(fov_deg), float(margin)
         self.dir = self.dataset.root / CACHE_DIR
         self._encoding = encoding
@@ -164,7 +163,7 @@ class RenderCache:
     # -- body -----------------------------------------------------------------------------------
     @property
     def body(self):
-        return get_body(self.dataset.manifest.get("body", "anny"))
+        return self.dataset.body()
 
     def _rest(self, body_shape: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Rest-pose body vertices (V, 3) and root transform (4, 4) for a shape."""
@@ -189,7 +188,7 @@ class RenderCache:
 
     def cameras(self, template: str) -> list[Camera]:
         """The front and back cameras framing ``template``."""
-        return front_back_cameras(self.template_vertices(template), self.resolution, self.fov_deg, self.margin)
+        return front_back_cameras(self.template_vertices(template), self.image_size, self.fov_deg, self.margin)
 
     def _raster(self, path: Path, vertices: np.ndarray, faces: np.ndarray, cams: list[Camera], name: str):
         fp = mesh_fingerprint(vertices, faces, [c.to_dict() for c in cams])
@@ -213,7 +212,7 @@ class RenderCache:
         """The garment template's raster (``render_cache/<template>_<res>.npz``)."""
         t = self.dataset.template(template)
         return self._raster(
-            self.dir / f"{template}_{self.resolution}.npz", self.template_vertices(template), t.faces,
+            self.dir / f"{template}_{self.image_size}.npz", self.template_vertices(template), t.faces,
             self.cameras(template), f"garment template {template!r}",
         )
 
@@ -221,7 +220,7 @@ class RenderCache:
         """The template body's raster in the garment cameras of ``template``."""
         shape = self.body.default_shape() if body_shape is None else np.asarray(body_shape, np.float32)
         return self._raster(
-            self.dir / f"{template}_{self.resolution}_body_{_shape_key(shape)}.npz", self.rest_body(shape),
+            self.dir / f"{template}_{self.image_size}_body_{_shape_key(shape)}.npz", self.rest_body(shape),
             self.body.faces.numpy(), self.cameras(template), f"template body for {template!r}",
         )
 
@@ -270,25 +269,6 @@ class RenderCache:
         share = self.body.skinning_weights[:, torch.from_numpy(np.asarray(bones))].sum(1, keepdim=True).float()
         with torch.no_grad():
             return self.body_renderer(template, shape)(share)[0].clamp(0, 1)
-
-    def side_bone_weight(self, template: str, body_shape: np.ndarray | None, garment_only: bool = True) -> torch.Tensor:
-        """(2, V, 1, H, W) per body-image pixel, the share of its skinning on the left and on the right bones
-        (:func:`~skinfree.body.skinning.bone_side`); with ``garment_only`` only those of them that carry the
-        garment (see :meth:`garment_bone_weight`). Zero outside the body."""
-        from skinfree.body.skinning import bone_side
-
-        shape = self.body.default_shape() if body_shape is None else np.asarray(body_shape, np.float32)
-        key = ("sbw", template, _shape_key(shape), bool(garment_only))
-        if key not in self._mem:
-            side = np.array([bone_side(n) for n in getattr(self.body, "bone_names", None) or []])
-            if not ((side == 0).any() and (side == 1).any()):
-                raise SkinfreeError("the body model's bone names tell no left and right side apart "
-                                    "(model.base_side_kernel needs them)")
-            keep = np.zeros(len(side), bool)
-            keep[self._garment_bones(template) if garment_only else slice(None)] = True
-            self._mem[key] = torch.stack([self._bone_share(template, shape, np.nonzero(keep & (side == s))[0])
-                                          for s in (0, 1)])
-        return self._mem[key]
 
     def template_images(self, template: str) -> dict[str, torch.Tensor]:
         """``template_pos``, ``template_nrm`` (V, 3, H, W) and ``mask`` (V, 1, H, W) of the rest garment."""
@@ -501,8 +481,8 @@ class FrameImageDataset(ClipFrames):
 
     Args:
         dataset: a :class:`~skinfree.data.GarmentDataset` or its folder.
-        split: ``"train"``, ``"test"`` or None for every finished clip.
-        resolution: image size in pixels (paper 256).
+        split: ``"train"``, ``"val"``, ``"test"`` or None for every finished clip.
+        image_size: square image side in pixels (see :class:`RenderCache`).
         templates: only clips of these templates.
         clip_ids: only these clips (overrides ``split`` and ``templates``).
         fov_deg, margin, encoding: see :class:`RenderCache`.
@@ -514,7 +494,7 @@ class FrameImageDataset(ClipFrames):
         self,
         dataset,
         split: str | None = "train",
-        resolution: int = 256,
+        image_size: int = IMAGE_SIZE,
         templates: list[str] | None = None,
         clip_ids: list[str] | None = None,
         fov_deg: float = FOV_DEG,
@@ -525,10 +505,10 @@ class FrameImageDataset(ClipFrames):
         self.history = tuple(int(lag) for lag in history)
         if any(lag < 1 for lag in self.history):
             raise SkinfreeError(f"history lags must be >= 1 frame, got {list(self.history)}")
-        self.cache = RenderCache(dataset, resolution, fov_deg, margin, encoding)
+        self.cache = RenderCache(dataset, image_size, fov_deg, margin, encoding)
         ds = self.cache.dataset
-        if split not in (None, "train", "test"):
-            raise SkinfreeError(f"split must be 'train', 'test' or None, got {split!r}")
+        if split not in (None, "train", "val", "test"):
+            raise SkinfreeError(f"split must be 'train', 'val', 'test' or None, got {split!r}")
         if clip_ids is None:
             clip_ids = [c for c in ds.clip_ids(split=split)
                         if templates is None or ds.planned_clips[c]["template"] in templates]
@@ -547,8 +527,8 @@ class FrameImageDataset(ClipFrames):
             self.cache.body_renderer(info["template"], np.asarray(info["body_shape"], np.float32))
 
     @property
-    def resolution(self) -> int:
-        return self.cache.resolution
+    def image_size(self) -> int:
+        return self.cache.image_size
 
     @property
     def templates(self) -> list[str]:
@@ -559,12 +539,6 @@ class FrameImageDataset(ClipFrames):
         here (a garment's clips may differ in shape)."""
         info = next(i for i in map(self.cache.clip_info, self.clip_ids) if i["template"] == template)
         return self.cache.garment_bone_weight(template, np.asarray(info["body_shape"], np.float32))
-
-    def side_bone_weight(self, template: str, garment_only: bool = True) -> torch.Tensor:
-        """(2, V, 1, H, W) :meth:`RenderCache.side_bone_weight` of ``template`` on the body raster of its first clip
-        here."""
-        info = next(i for i in map(self.cache.clip_info, self.clip_ids) if i["template"] == template)
-        return self.cache.side_bone_weight(template, np.asarray(info["body_shape"], np.float32), garment_only)
 
     def frame(self, clip_id: str, k: int) -> dict:
         item = self.cache.frame_images(clip_id, k)

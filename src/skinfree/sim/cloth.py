@@ -129,15 +129,59 @@ def simulate(
     Raises:
         SimulationFailed: the garment exploded (stretch/speed limits) or went non-finite.
     """
-    import newton
     import warp as wp
 
     wp.config.quiet = True
     cfg = config or SimConfig()
-    device = _device(cfg)
     t0 = time.perf_counter()
-    body_vertices = np.asarray(body_vertices, np.float32)
     body_faces = np.asarray(body_faces, np.int32)
+    body_vertices, carry = _carried(np.asarray(body_vertices, np.float32), root_translation, cfg, name)
+    carrying = cfg.carry_horizontal and root_translation is not None
+    n_frames = body_vertices.shape[0]
+    coll_faces = body_faces if collision_faces is None else np.asarray(collision_faces, np.int32)
+    cloth = _Cloth(template, body_vertices[0], coll_faces, cfg, _device(cfg))
+    carry_vel = np.zeros_like(carry)
+    carry_vel[1:] = (carry[1:] - carry[:-1]) * fps
+    frame_dt = 1.0 / fps
+    if not cfg.air_damping >= 0:
+        raise SimulationFailed(f"{name}: air_damping must be >= 0 per second, got {cfg.air_damping}")
+    decay = float(np.exp(-cfg.air_damping * (frame_dt / cfg.substeps)))  # of the velocity, per substep
+    check = _FrameCheck(template, body_vertices[0], body_faces, cfg, name)
+    out = np.zeros((n_frames, template.num_vertices, 3), np.float32)
+    quality = {k: np.zeros(n_frames) for k in ("inside_fraction", "max_depth_m", "max_stretch")}
+    prev = template.vertices.copy()
+    # frames: settle_frames copies of frame 0, then the motion
+    schedule = [0] * cfg.settle_frames + list(range(n_frames))
+    prev_body = body_vertices[0]
+    prev_fi = 0
+    for step, fi in enumerate(schedule):
+        cur_body = body_vertices[fi]
+        if carrying:
+            # the frame's change of velocity over this step, felt by the cloth as a fictitious force
+            cloth.set_frame_acceleration((carry_vel[fi] - carry_vel[prev_fi]) * fps)
+        prev_fi = fi
+        cloth.advance(prev_body, cur_body, frame_dt, decay)
+        prev_body = cur_body
+        cur = cloth.positions()
+        if not np.isfinite(cur).all():
+            raise SimulationFailed(f"{name}: garment went non-finite at frame {fi} (step {step})")
+        speed = float(np.linalg.norm(cur - prev, axis=1).max() / frame_dt)
+        prev = cur
+        if step < cfg.settle_frames:
+            continue
+        q = check(cur, cur_body, speed, fi)
+        out[fi] = cur + carry[fi]
+        for k, v in q.items():
+            quality[k][fi] = v
+        if on_frame is not None:
+            on_frame(fi)
+    return SimResult(out, quality, time.perf_counter() - t0)
+
+
+def _carried(body_vertices: np.ndarray, root_translation: np.ndarray | None, cfg: SimConfig,
+             name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The body (T, V, 3) in the frame that travels with its horizontal root translation (``carry_horizontal``),
+    and (T, 3) that frame's offset from the world, metres (zero when nothing is carried)."""
     n_frames = body_vertices.shape[0]
     carry = np.zeros((n_frames, 3), np.float32)
     if cfg.carry_horizontal and root_translation is not None:
@@ -146,128 +190,127 @@ def simulate(
             raise SimulationFailed(f"{name}: root_translation must be ({n_frames}, 3), got {rt.shape}")
         carry[:, :2] = rt[:, :2] - rt[0, :2]
         body_vertices = body_vertices - carry[:, None]
-    full_surface = template.loose if cfg.full_surface_contact is None else cfg.full_surface_contact
-    mat = material(template, cfg)
+    return body_vertices, carry
 
-    builder = newton.ModelBuilder()
-    # rest lengths and angles come from the sewn shape; the cloth starts from the draped one
-    builder.add_cloth_mesh(
-        pos=wp.vec3(0.0, 0.0, 0.0),
-        rot=wp.quat_identity(),
-        scale=1.0,
-        vel=wp.vec3(0.0, 0.0, 0.0),
-        vertices=[wp.vec3(*p) for p in template.sewn_vertices.tolist()],
-        indices=template.faces.reshape(-1).tolist(),
-        density=mat["density"],
-        tri_ke=mat["tri_ke"],
-        tri_ka=mat["tri_ka"],
-        tri_kd=mat["tri_kd"],
-        edge_ke=mat["edge_ke"],
-        edge_kd=cfg.edge_kd,
-        particle_radius=cfg.particle_radius,
-    )
-    coll_faces = body_faces if collision_faces is None else np.asarray(collision_faces, np.int32)
-    body_mesh = newton.Mesh(body_vertices[0], coll_faces.reshape(-1), compute_inertia=False, is_solid=False)
-    shape_cfg = newton.ModelBuilder.ShapeConfig(mu=mat["contact_mu"])
-    builder.add_shape_mesh(body=-1, mesh=body_mesh, cfg=shape_cfg)
-    builder.color(include_bending=True)
-    model = builder.finalize(device=device)
-    model.soft_contact_ke = cfg.contact_ke
-    model.soft_contact_kd = cfg.contact_kd
-    model.soft_contact_mu = mat["contact_mu"]
-    gravity0 = np.asarray(model.gravity.numpy(), np.float64).reshape(-1, 3)[-1].copy()
-    carry_vel = np.zeros_like(carry)
-    carry_vel[1:] = (carry[1:] - carry[:-1]) * fps
 
-    pins = template.pins
-    if len(pins):
-        flags = model.particle_flags.numpy()
-        flags[pins] = flags[pins] & ~int(newton.ParticleFlags.ACTIVE)
-        model.particle_flags = wp.array(flags, device=device)
+class _Cloth:
+    """newton's model of one garment on one body mesh, its collision pipeline and VBD solver, stepped frame by
+    frame with the body's points rewritten every substep."""
 
-    pipeline = newton.CollisionPipeline(
-        model, soft_contact_gap=cfg.contact_gap, enable_rigid_soft_full_surface_contact=full_surface
-    )
-    contacts = pipeline.contacts()
-    solver = newton.solvers.SolverVBD(model, iterations=cfg.iterations)
-    state0, state1 = model.state(), model.state()
-    if template.rest_shape is not None:
-        for st in (state0, state1):
-            st.particle_q.assign(template.vertices)
-    control = model.control()
-    wmesh = body_mesh.mesh
+    def __init__(self, template: GarmentTemplate, rest_body: np.ndarray, collision_faces: np.ndarray,
+                 cfg: SimConfig, device: str) -> None:
+        import newton
+        import warp as wp
 
-    frame_dt = 1.0 / fps
-    sub_dt = frame_dt / cfg.substeps
-    if not cfg.air_damping >= 0:
-        raise SimulationFailed(f"{name}: air_damping must be >= 0 per second, got {cfg.air_damping}")
-    decay = float(np.exp(-cfg.air_damping * sub_dt))
-    rest_body = body_vertices[0]
-    pin_rig = _PinRig(rest_body, template.pin_body_vertices, template.vertices[pins]) if len(pins) else None
+        full_surface = template.loose if cfg.full_surface_contact is None else cfg.full_surface_contact
+        mat = material(template, cfg)
+        builder = newton.ModelBuilder()
+        # rest lengths and angles come from the sewn shape; the cloth starts from the draped one
+        builder.add_cloth_mesh(
+            pos=wp.vec3(0.0, 0.0, 0.0),
+            rot=wp.quat_identity(),
+            scale=1.0,
+            vel=wp.vec3(0.0, 0.0, 0.0),
+            vertices=[wp.vec3(*p) for p in template.sewn_vertices.tolist()],
+            indices=template.faces.reshape(-1).tolist(),
+            density=mat["density"],
+            tri_ke=mat["tri_ke"],
+            tri_ka=mat["tri_ka"],
+            tri_kd=mat["tri_kd"],
+            edge_ke=mat["edge_ke"],
+            edge_kd=cfg.edge_kd,
+            particle_radius=cfg.particle_radius,
+        )
+        body_mesh = newton.Mesh(rest_body, collision_faces.reshape(-1), compute_inertia=False, is_solid=False)
+        builder.add_shape_mesh(body=-1, mesh=body_mesh, cfg=newton.ModelBuilder.ShapeConfig(mu=mat["contact_mu"]))
+        builder.color(include_bending=True)
+        model = builder.finalize(device=device)
+        model.soft_contact_ke = cfg.contact_ke
+        model.soft_contact_kd = cfg.contact_kd
+        model.soft_contact_mu = mat["contact_mu"]
+        self.gravity0 = np.asarray(model.gravity.numpy(), np.float64).reshape(-1, 3)[-1].copy()
+        self.pins = template.pins
+        if len(self.pins):
+            flags = model.particle_flags.numpy()
+            flags[self.pins] = flags[self.pins] & ~int(newton.ParticleFlags.ACTIVE)
+            model.particle_flags = wp.array(flags, device=device)
+        self.pipeline = newton.CollisionPipeline(
+            model, soft_contact_gap=cfg.contact_gap, enable_rigid_soft_full_surface_contact=full_surface
+        )
+        self.contacts = self.pipeline.contacts()
+        self.solver = newton.solvers.SolverVBD(model, iterations=cfg.iterations)
+        self.state0, self.state1 = model.state(), model.state()
+        if template.rest_shape is not None:
+            for st in (self.state0, self.state1):
+                st.particle_q.assign(template.vertices)
+        self.control = model.control()
+        self.model, self.wmesh, self.substeps = model, body_mesh.mesh, cfg.substeps
+        self.pin_rig = _PinRig(rest_body, template.pin_body_vertices, template.vertices[self.pins]) \
+            if len(self.pins) else None
 
-    edges = template.edges()
-    sewn = template.sewn_vertices
-    rest_len = np.linalg.norm(sewn[edges[:, 0]] - sewn[edges[:, 1]], axis=1)
-    sdf = BodySDF(body_vertices[:1], body_faces, sign_mode="winding")
+    def set_frame_acceleration(self, accel: np.ndarray) -> None:
+        """Gravity less the simulation frame's acceleration ``accel`` (3,), m/s^2."""
+        self.model.set_gravity(tuple((self.gravity0 - accel).tolist()))
 
-    out = np.zeros((n_frames, template.num_vertices, 3), np.float32)
-    quality = {k: np.zeros(n_frames) for k in ("inside_fraction", "max_depth_m", "max_stretch")}
-    prev = template.vertices.copy()
-    over = 0  # frames in a row above max_stretch
-
-    # frames: settle_frames copies of frame 0, then the motion
-    schedule = [0] * cfg.settle_frames + list(range(n_frames))
-    prev_body = body_vertices[0]
-    prev_fi = 0
-    for step, fi in enumerate(schedule):
-        cur_body = body_vertices[fi]
+    def advance(self, prev_body: np.ndarray, cur_body: np.ndarray, frame_dt: float, decay: float) -> None:
+        """One frame of substeps with the body moving linearly from ``prev_body`` to ``cur_body`` (V, 3), the
+        cloth's velocity scaled by ``decay`` each substep (air damping) and the pins on their targets."""
+        sub_dt = frame_dt / self.substeps
         body_vel = (cur_body - prev_body) / frame_dt
-        if cfg.carry_horizontal and root_translation is not None:
-            # the frame's change of velocity over this step, felt by the cloth as a fictitious force
-            accel = (carry_vel[fi] - carry_vel[prev_fi]) * fps
-            model.set_gravity(tuple((gravity0 - accel).tolist()))
-        prev_fi = fi
-        for s in range(cfg.substeps):
-            a = (s + 1) / cfg.substeps
+        for s in range(self.substeps):
+            a = (s + 1) / self.substeps
             pts = (1 - a) * prev_body + a * cur_body
-            wmesh.points.assign(pts)
-            wmesh.velocities.assign(body_vel)
-            wmesh.refit()
-            if pin_rig is not None or decay < 1:
-                q = state0.particle_q.numpy()
-                qd = state0.particle_qd.numpy() * decay
-                if pin_rig is not None:
-                    target = pin_rig.targets(pts)
-                    qd[pins] = (target - q[pins]) / sub_dt
-                    q[pins] = target
-                    state0.particle_q.assign(q)
-                state0.particle_qd.assign(qd)
-            state0.clear_forces()
-            pipeline.collide(state0, contacts)
-            solver.step(state0, state1, control, contacts, sub_dt)
-            state0, state1 = state1, state0
-        prev_body = cur_body
-        cur = state0.particle_q.numpy().copy()  # a view would alias ``prev`` after the state swaps
-        if not np.isfinite(cur).all():
-            raise SimulationFailed(f"{name}: garment went non-finite at frame {fi} (step {step})")
-        speed = float(np.linalg.norm(cur - prev, axis=1).max() / frame_dt)
-        prev = cur
-        if step < cfg.settle_frames:
-            continue
-        sdf.update(cur_body[None])
-        q = frame_quality(cur, sdf, edges, rest_len)
-        over = over + 1 if q["max_stretch"] > cfg.max_stretch else 0
-        if over >= max(1, cfg.stretch_patience) or q["max_stretch"] > 2 * cfg.max_stretch or speed > cfg.max_speed:
+            self.wmesh.points.assign(pts)
+            self.wmesh.velocities.assign(body_vel)
+            self.wmesh.refit()
+            st = self.state0
+            if self.pin_rig is not None or decay < 1:
+                q = st.particle_q.numpy()
+                qd = st.particle_qd.numpy() * decay
+                if self.pin_rig is not None:
+                    target = self.pin_rig.targets(pts)
+                    qd[self.pins] = (target - q[self.pins]) / sub_dt
+                    q[self.pins] = target
+                    st.particle_q.assign(q)
+                st.particle_qd.assign(qd)
+            st.clear_forces()
+            self.pipeline.collide(st, self.contacts)
+            self.solver.step(st, self.state1, self.control, self.contacts, sub_dt)
+            self.state0, self.state1 = self.state1, self.state0
+
+    def positions(self) -> np.ndarray:
+        """(N, 3) the cloth's vertices now, a copy (a view would alias earlier frames after the state swaps)."""
+        return self.state0.particle_q.numpy().copy()
+
+
+class _FrameCheck:
+    """Per-frame quality of the simulated garment against the whole closed body, and the failure rules: a
+    stretch above ``max_stretch`` for ``stretch_patience`` frames in a row, twice it once, or a vertex faster
+    than ``max_speed``."""
+
+    def __init__(self, template: GarmentTemplate, rest_body: np.ndarray, body_faces: np.ndarray, cfg: SimConfig,
+                 name: str) -> None:
+        self.edges = template.edges()
+        sewn = template.sewn_vertices
+        self.rest_len = np.linalg.norm(sewn[self.edges[:, 0]] - sewn[self.edges[:, 1]], axis=1)
+        self.sdf = BodySDF(rest_body[None], body_faces, sign_mode="winding")
+        self.cfg, self.name = cfg, name
+        self.over = 0  # frames in a row above max_stretch
+
+    def __call__(self, garment: np.ndarray, body: np.ndarray, speed: float, fi: int) -> dict[str, float]:
+        """:func:`frame_quality` of ``garment`` (N, 3) on ``body`` (V, 3) at frame ``fi``, its fastest vertex
+        moving at ``speed`` m/s; raises :class:`SimulationFailed` where the garment exploded."""
+        cfg = self.cfg
+        self.sdf.update(body[None])
+        q = frame_quality(garment, self.sdf, self.edges, self.rest_len)
+        self.over = self.over + 1 if q["max_stretch"] > cfg.max_stretch else 0
+        if self.over >= max(1, cfg.stretch_patience) or q["max_stretch"] > 2 * cfg.max_stretch \
+                or speed > cfg.max_speed:
             raise SimulationFailed(
-                f"{name}: garment exploded at frame {fi} (max stretch {q['max_stretch']:.2f}, "
+                f"{self.name}: garment exploded at frame {fi} (max stretch {q['max_stretch']:.2f}, "
                 f"max speed {speed:.1f} m/s)"
             )
-        out[fi] = cur + carry[fi]
-        for k, v in q.items():
-            quality[k][fi] = v
-        if on_frame is not None:
-            on_frame(fi)
-    return SimResult(out, quality, time.perf_counter() - t0)
+        return q
 
 
 class _PinRig:

@@ -159,6 +159,8 @@ def load_weights_into(net: nn.Module, tensors: dict[str, torch.Tensor], where: A
     if ridge is not None:  # its buffers are per garment: make room for the ones saved
         ridge.prepare(tensors, "ridge.")
     own = net.state_dict()
+    if "residual_scale" in own and "residual_scale" not in tensors:  # saved before the scale existed: 1
+        tensors = {**tensors, "residual_scale": torch.ones_like(own["residual_scale"])}
     missing = [k for k in own if k not in tensors]
     unexpected = [k for k in tensors if k not in own]
     bad = [k for k in tensors if k in own and tuple(tensors[k].shape) != tuple(own[k].shape)]

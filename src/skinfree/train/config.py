@@ -23,7 +23,9 @@ class DataConfig:
     """Where samples come from.
 
     Attributes:
-        val_split: dataset split whose clips validate (held out from training); None: no validation.
+        val_split: dataset split whose clips validate (held out from training; ``val``, where choices are made,
+            never ``test``); None: no validation. A dataset made before it had a validation split trains
+            without validation, and says so.
         val_max_frames: validate on at most this many frames, evenly spaced over the split.
         train_max_frames: train on at most this many frames, evenly spaced (None: all).
         cache: keep each frame's images in memory after first use (rendering is the slow part).
@@ -32,7 +34,7 @@ class DataConfig:
             paper trains one model per garment; one model over several garments also works.
     """
 
-    val_split: str | None = "test"
+    val_split: str | None = "val"
     val_max_frames: int = 96
     train_max_frames: int | None = None
     cache: bool = True
@@ -51,6 +53,10 @@ class OptimConfig:
     schedule: Literal["constant", "cosine"] = "cosine"
     min_lr_ratio: float = 0.1
     grad_clip: float = 1.0
+
+
+# the release that removed the base's options measured worse (the linear part's history, the per-side kernels)
+REMOVED_IN = "0.2"
 
 
 @dataclass
@@ -88,6 +94,11 @@ class TrainConfig:
 
     # settings that moved, old dotted key -> new: files and runs written before read as the new layout
     MOVED_KEYS: ClassVar[dict[str, str]] = {"model.image_size": "render.image_size"}
+    # settings that were removed, dotted key -> (the value every run had unless set, the release that removed
+    # them): files and runs holding that value still read (with a warning), any other value is refused
+    REMOVED_KEYS: ClassVar[dict[str, tuple[object, str]]] = {"model.base_history_linear": (0.0, REMOVED_IN),
+                                                             "model.base_side_kernel": (0.0, REMOVED_IN),
+                                                             "model.base_side_components": (32, REMOVED_IN)}
 
     def validate(self) -> None:
         self.model.check_image_size(self.render.image_size)
@@ -152,8 +163,8 @@ ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_an
                                  "model.base_kernel_width": 0.5, "model.base_kernel_rank": 0,
                                  "render.fov_deg": FOV_DEG, "render.margin": MARGIN, "model.base_history": [],
                                  "model.base_anchor_gain": 0.0, "model.base_anchor_gain_loose_only": False,
-                                 "model.base_garment_bones": False, "model.base_history_linear": 0.0,
-                                 "model.base_side_kernel": 0.0, "model.base_side_components": 32}
+                                 "model.base_garment_bones": False, "model.residual_scale": 1.0,
+                                 "model.base_crossfit": 0, "model.decoder.skip_channels": 0}
 # Added keys that change nothing while another setting is off: left out of identities then, whatever their value
 # (a linear ridge is the same model whichever kernel rank the config carries).
 INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),
@@ -162,9 +173,7 @@ INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model
                                                "model.base_kernel_width": ("model.base_kernel", 0.0),
                                                "model.base_kernel_rank": ("model.base_kernel", 0.0),
                                                "model.base_history": ("model.base_kernel", 0.0),
-                                               "model.base_garment_bones": ("model.base", "template"),
-                                               "model.base_history_linear": ("model.base_history", []),
-                                               "model.base_side_components": ("model.base_side_kernel", 0.0)}
+                                               "model.base_garment_bones": ("model.base", "template")}
 # (base_history also does nothing under base: template, which refuses a kernel anyway)
 
 

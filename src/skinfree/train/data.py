@@ -7,6 +7,7 @@ trained on: nothing assumes a single garment or body shape, each item carries it
 
 from __future__ import annotations
 
+import logging
 import os
 from typing import Any, Iterator, Sequence
 
@@ -17,6 +18,8 @@ from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.render.config import RenderConfig
 from skinfree.render.image_dataset import FrameImageDataset
+
+log = logging.getLogger("skinfree.train")
 
 META_KEYS = ("template", "clip_id", "frame")
 
@@ -158,7 +161,10 @@ def build_frame_datasets(data_dir: str | os.PathLike, render: RenderConfig, val_
     if len(train) == 0:
         raise SkinfreeError(f"dataset {data_dir} has no finished training clips")
     val = None
-    if val_split:
+    if val_split == "val" and not ds.clip_ids(split="val"):
+        log.warning("dataset %s has no validation clips (made before the split existed): training without "
+                    "validation; simulate some with `skinfree data generate --val-motion`", data_dir)
+    elif val_split:
         val = FrameImageDataset(ds, val_split, render.image_size, templates=templates, **framing)
         if len(val) == 0:
             raise SkinfreeError(f"dataset {data_dir} has no finished {val_split!r} clips to validate on "

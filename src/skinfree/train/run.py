@@ -1,7 +1,7 @@
 """The one train-a-run recipe, and the run folder's record of its dataset.
 
 A run folder ``RUN/`` holds ``config.json``, ``pos/`` and ``nrm/`` (checkpoints), ``tb/`` and ``dataset.json``:
-the dataset, resolution, camera framing and position encoding the networks were trained with, which
+the dataset, image size, camera framing and position encoding the networks were trained with, which
 prediction reuses so that images decode with the encoding the networks saw. ``skinfree train``, the demo, the
 benchmark and the image baselines all train through :func:`train_run` or :func:`train_frames`, so the frame
 caps (``data.train_max_frames``, ``data.val_max_frames``) and the recorded encoding are the same everywhere.
@@ -28,7 +28,7 @@ RUN_DATA_FILE = "dataset.json"
 
 def record_run_dataset(run_dir: str | os.PathLike, dataset_dir: str | os.PathLike, render: RenderConfig,
                        encoding: PositionEncoding | None = None) -> None:
-    """Write ``RUN/dataset.json``: the dataset, resolution, camera framing and position encoding of a run
+    """Write ``RUN/dataset.json``: the dataset, image size, camera framing and position encoding of a run
     rendered as ``render`` asks.
 
     Pass the training images' ``encoding`` when clips may still be finishing: the dataset's own encoding

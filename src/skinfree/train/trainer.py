@@ -18,12 +18,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+import numpy as np
 import torch
 import torch.distributed as tdist
 from torch.utils.data import DataLoader, Dataset
 
 from skinfree.config import apply_overrides, config_from_dict, config_to_dict, read_config, save_config
 from skinfree.errors import SkinfreeError
+from skinfree.model.linear_base import RidgeBase
 from skinfree.model.loss import masked_l1, masked_mae_sums
 from skinfree.model.network import MODALITIES, TransferNet, predict_views
 from skinfree.model.predictor import warn_if_emulated_bf16
@@ -181,6 +183,19 @@ def evaluate_network(net: TransferNet, ds: Dataset, modality: str, batch_size: i
             "frames": int(n)}
 
 
+class _WithBase(Dataset):
+    """Items of ``ds`` with ``base`` (V, 3, H, W): the cross-fitted base image the network trains over."""
+
+    def __init__(self, ds: Dataset, bases: torch.Tensor) -> None:
+        self.dataset, self.bases = ds, bases
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, i: int) -> dict:
+        return {**self.dataset[i], "base": self.bases[i]}
+
+
 class _BatchSampler:
     def __init__(self, sched: SampleSchedule, start: int, stop: int, d: DistInfo) -> None:
         self.sched, self.start, self.stop, self.d = sched, start, stop, d
@@ -233,47 +248,111 @@ def template_looseness(ds: Dataset) -> dict[str, bool]:
     return {t: bool(data.template(t).loose) for t in ds.templates}  # type: ignore[attr-defined]
 
 
+def _ridge_inputs(ds: Dataset, items: list[dict], idx: list[int], g: str, modality: str, ridge) -> dict:
+    """The tensors :meth:`RidgeBase.fit` takes for frames ``idx`` of garment ``g``."""
+    hkey = history_key(modality)
+    out = {"body": torch.stack([items[i][f"body_{modality}"] for i in idx]).float(),
+           "target": torch.stack([items[i][f"target_{modality}"] for i in idx]).float(), "history": None,
+           "weight": None, "sides": None}
+    if ridge.uses_history():
+        if hkey not in items[idx[0]]:
+            raise SkinfreeError(f"model.base_history needs dataset items with {hkey!r} (the body images of "
+                                f"earlier frames); this dataset's items have none (set model.base_history=[] "
+                                f"to use the current frame only)")
+        out["history"] = torch.stack([items[i][hkey] for i in idx]).float()
+    if ridge.garment_bones or ridge.uses_sides():
+        fds = _frame_dataset(ds)
+        if fds is None:
+            raise SkinfreeError("model.base_garment_bones and base_side_kernel need a rendered dataset (its "
+                                "body raster and skinning); set them to false / 0")
+        if ridge.garment_bones:
+            out["weight"] = fds.garment_bone_weight(g)  # type: ignore[attr-defined]
+        if ridge.uses_sides():
+            out["sides"] = fds.side_bone_weight(g, ridge.garment_bones)  # type: ignore[attr-defined]
+    return out
+
+
+def _fit_group(ridge, ds: Dataset, items: list[dict], idx: list[int], g: str, modality: str, loose: bool) -> dict:
+    x = _ridge_inputs(ds, items, idx, g, modality, ridge)
+    return ridge.fit(g, x["body"], x["target"], items[idx[0]]["mask"].float(),
+                     items[idx[0]][f"template_{modality}"].float(), x["history"], loose, x["weight"], x["sides"])
+
+
+def _garment_groups(items: list[dict]) -> dict[str, list[int]]:
+    groups: dict[str, list[int]] = {}
+    for i, it in enumerate(items):
+        groups.setdefault(str(it["template"]), []).append(i)
+    return groups
+
+
 @torch.no_grad()
 def fit_ridge_base(net: TransferNet, ds: Dataset, modality: str, quiet: bool = False) -> dict[str, dict]:
     """Fit the network's ridge base (``model.base: ridge``) on every frame of ``ds``, per garment (a loose one
     as such, :func:`template_looseness`); every process fits the same base from the same frames, so
     data-parallel replicas agree."""
     loose = template_looseness(ds)
-    groups: dict[str, list[int]] = {}
     items = [ds[i] for i in range(len(ds))]  # type: ignore[arg-type]
-    for i, it in enumerate(items):
-        groups.setdefault(str(it["template"]), []).append(i)
     out = {}
     net.ridge.for_modality(modality)  # type: ignore[union-attr]
-    hkey = history_key(modality)
-    for g, idx in groups.items():
-        body = torch.stack([items[i][f"body_{modality}"] for i in idx]).float()
-        tgt = torch.stack([items[i][f"target_{modality}"] for i in idx]).float()
-        hist = None
-        if net.ridge.uses_history():  # type: ignore[union-attr]
-            if hkey not in items[idx[0]]:
-                raise SkinfreeError(f"model.base_history needs dataset items with {hkey!r} (the body images of "
-                                    f"earlier frames); this dataset's items have none (set model.base_history=[] "
-                                    f"to use the current frame only)")
-            hist = torch.stack([items[i][hkey] for i in idx]).float()
-        weight = sides = None
-        if net.ridge.garment_bones or net.ridge.uses_sides():  # type: ignore[union-attr]
-            fds = _frame_dataset(ds)
-            if fds is None:
-                raise SkinfreeError("model.base_garment_bones and base_side_kernel need a rendered dataset (its "
-                                    "body raster and skinning); set them to false / 0")
-            if net.ridge.garment_bones:  # type: ignore[union-attr]
-                weight = fds.garment_bone_weight(g)  # type: ignore[attr-defined]
-            if net.ridge.uses_sides():  # type: ignore[union-attr]
-                sides = fds.side_bone_weight(g, net.ridge.garment_bones)  # type: ignore[attr-defined,union-attr]
-        out[g] = net.ridge.fit(g, body, tgt, items[idx[0]]["mask"].float(),  # type: ignore[union-attr]
-                               items[idx[0]][f"template_{modality}"].float(), hist, loose.get(g, False), weight,
-                               sides)
+    for g, idx in _garment_groups(items).items():
+        out[g] = _fit_group(net.ridge, ds, items, idx, g, modality, loose.get(g, False))
         if not quiet:
             log.info("%s: ridge base for %s from %d frames, %d components, train masked L1 %.5f", modality, g,
                      out[g]["frames"], out[g]["components"], out[g]["train_mae"])
     net.ridge.to(next(net.parameters()).device)  # type: ignore[union-attr]
     return out
+
+
+def crossfit_folds(clip_ids: Sequence[str], folds: int) -> np.ndarray:
+    """(F,) fold of each frame, 0..folds-1: the sorted clips are dealt out in turn, so a clip's frames share a
+    fold (fewer clips than folds: one clip a fold)."""
+    clips = sorted(set(clip_ids))
+    fold = {c: i % max(1, min(folds, len(clips))) for i, c in enumerate(clips)}
+    return np.array([fold[c] for c in clip_ids], dtype=np.int64)
+
+
+@torch.no_grad()
+def crossfit_bases(cfg: TrainConfig, ds: Dataset, modality: str) -> torch.Tensor:
+    """(N, V, 3, H, W) base image of every item of ``ds``, each predicted by a ridge base fitted on the clips of
+    the other ``model.base_crossfit`` folds of its garment (out-of-fold: the base's error on motion it has not
+    seen, which is what the network meets at prediction time)."""
+    loose = template_looseness(ds)
+    items = [ds[i] for i in range(len(ds))]  # type: ignore[arg-type]
+    hkey = history_key(modality)
+    out = torch.zeros(len(items), *items[0][f"target_{modality}"].shape)
+    for g, idx in _garment_groups(items).items():
+        folds = crossfit_folds([str(items[i]["clip_id"]) for i in idx], cfg.model.base_crossfit)
+        if folds.max() == 0:
+            raise SkinfreeError(f"model.base_crossfit needs at least 2 training clips of {g}; set it to 0")
+        for f in range(int(folds.max()) + 1):
+            held = [i for i, k in zip(idx, folds) if k == f]
+            ridge = RidgeBase.from_config(cfg.model).for_modality(modality)
+            _fit_group(ridge, ds, items, [i for i, k in zip(idx, folds) if k != f], g, modality, loose.get(g, False))
+            body = torch.stack([items[i][f"body_{modality}"] for i in held]).float()
+            hist = torch.stack([items[i][hkey] for i in held]).float() if ridge.uses_history() else None
+            out[held] = ridge([g] * len(held), body, hist)
+    return out
+
+
+@torch.no_grad()
+def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> float:
+    """RMS of target - base over the garment pixels of every item of ``ds`` (image units): the base is
+    ``bases`` (N, V, 3, H, W), else the network's ridge or its template image."""
+    keys = modality_keys(modality)
+    dev = next(net.parameters()).device
+    sq = cnt = 0.0
+    for s in range(0, len(ds), 32):  # type: ignore[arg-type]
+        batch = collate([ds[i] for i in range(s, min(s + 32, len(ds)))])  # type: ignore[arg-type]
+        tmpl, body, tgt, mask = _to(batch, keys, dev)
+        if bases is not None:
+            base = bases[s:s + tmpl.shape[0]].to(dev)
+        elif net.ridge is not None:
+            base = net.ridge(batch["template"], body, _history(batch, modality, dev))
+        else:
+            base = tmpl
+        sq += float(((tgt - base) * mask).pow(2).sum())
+        cnt += float(mask.expand_as(tgt).sum())
+    return (sq / max(cnt, 1e-12)) ** 0.5
 
 
 def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Dataset | None,
@@ -322,6 +401,13 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
             val_ds = CachedModality(val_ds, modality)
     if net.ridge is not None and not resuming:
         fit_ridge_base(net, train_ds, modality, quiet or not dist.is_main)
+    bases = crossfit_bases(cfg, train_ds, modality) if net.ridge is not None and cfg.model.base_crossfit else None
+    if cfg.model.residual_scale == "auto" and not resuming:
+        net.residual_scale.fill_(residual_rms(net, train_ds, modality, bases))
+        if dist.is_main and not quiet:
+            log.info("%s: residual scale %.5f (RMS of the training residual)", modality, float(net.residual_scale))
+    if bases is not None:
+        train_ds = _WithBase(train_ds, bases)
     model = DDP(net, device_ids=[device.index] if device.type == "cuda" else None) if dist.world > 1 else net
     sched = SampleSchedule(len(train_ds), cfg.batch_size, cfg.seed)  # type: ignore[arg-type]
     writer = None
@@ -375,7 +461,8 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
                     g["lr"] = lr
                 with _autocast(cfg, device):
                     pred = predict_views(model, tmpl, body, names=batch.get("template"),
-                                         history=_history(batch, modality, device))
+                                         history=_history(batch, modality, device),
+                                         base=batch["base"].to(device) if "base" in batch else None)
                 loss = masked_l1(pred.float(), tgt, mask).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()

@@ -1,18 +1,28 @@
-"""Exports of a garment sequence: OBJ/PLY per frame, one animated GLB, comparison videos.
+"""Exports of a garment sequence: OBJ/PLY per frame, one animated GLB, USD and Alembic caches, comparison videos.
 
 The GLB (glTF 2.0 binary) holds one mesh per frame, each under its own node, and one animation whose
 STEP-interpolated ``scale`` channels show exactly one frame node at a time (scale 1, the others 0).
 glTF viewers (three.js / <model-viewer>, Blender, Windows 3D Viewer...) play it; ``trimesh.load`` gives a
 Scene with one geometry per frame (``garment_0000``...) whose vertices are the sequence's, unchanged (the
 z-up -> glTF y-up turn is a rotation on the root node, not baked into the vertices).
+
+The USD stage (usd-core) and the Alembic archive (written by Blender's own exporter, ``bpy``) are point caches:
+one mesh per part whose vertex positions change from frame to frame, which is what animation tools read cloth as.
+Both need an extra (``pip install 'skinfree[usd]'``, ``'skinfree[abc]'``); without it the export is refused in
+one line that names the extra.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import os
+import shutil
 import struct
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +34,12 @@ from skinfree.viz.sequence import GarmentSequence
 from skinfree.viz.video import render_comparison_video
 from skinfree.viz.zbuffer import vertex_normals
 
-EXPORT_FORMATS = ("obj", "ply", "glb", "mp4", "gif")
+EXPORT_FORMATS = ("obj", "ply", "glb", "usd", "abc", "mp4", "gif")
+# file endings a single-file format accepts for --out (USD: .usd and .usdc are binary crate files, .usda text)
+_SUFFIXES = {"usd": (".usd", ".usdc", ".usda")}
+# a Python that has bpy, for when skinfree's own has not (bpy 4.5 needs Python 3.11 and numpy < 2)
+BLENDER_PYTHON_ENV = "SKINFREE_BLENDER_PYTHON"
+_ALEMBIC_WRITER = Path(__file__).with_name("blender_alembic.py")
 
 # glTF constants
 _FLOAT, _UINT = 5126, 5125
@@ -192,6 +207,115 @@ def export_glb(
     return path
 
 
+def _cache_parts(seq: GarmentSequence, with_body: bool) -> list[tuple[str, np.ndarray, np.ndarray, tuple]]:
+    """(name, (T, N, 3) float32 vertices in metres, (F, 3) faces, RGB colour) of each part a cache holds."""
+    if not isinstance(seq, GarmentSequence):
+        raise SkinfreeError(f"expected a GarmentSequence, got {type(seq).__name__}")
+    if with_body and not seq.has_body:
+        raise SkinfreeError(f"sequence {seq.name!r} has no body to export")
+    parts = [("garment", seq.vertices, seq.faces, GARMENT_COLOR)]
+    if with_body:
+        parts.append(("body", seq.body_vertices, seq.body_faces, BODY_COLOR))
+    return parts
+
+
+def export_usd(seq: GarmentSequence, path: str | os.PathLike, with_body: bool = False) -> Path:
+    """Write the sequence as a USD stage of time-sampled meshes; returns the path.
+
+    Layout: ``/sequence`` (an Xform, the default prim) holds ``garment`` and, with ``with_body``, ``body``:
+    each a ``UsdGeom.Mesh`` of triangles whose ``points`` ((N, 3), metres) and ``extent`` have one time sample
+    per frame, time code i = frame i (0 ... T-1). The stage is z up (``upAxis`` Z, the sequence's own frame,
+    so no turn is applied), ``metersPerUnit`` 1, ``timeCodesPerSecond`` = ``framesPerSecond`` = the
+    sequence's fps. ``path`` ending in ``.usda`` gives text, ``.usd`` / ``.usdc`` the binary crate format.
+
+    Raises:
+        SkinfreeError: usd-core is not installed (the message names the extra), or no body to export.
+    """
+    parts = _cache_parts(seq, with_body)
+    try:
+        from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    except ImportError:
+        raise SkinfreeError("--format usd needs usd-core, which is not installed: pip install 'skinfree[usd]'") from None
+    path = Path(path)
+    t = seq.num_frames
+    # an anonymous layer exported at the end: Usd.Stage.CreateNew refuses the temporary file that already exists
+    stage = Usd.Stage.Open(Sdf.Layer.CreateAnonymous(".usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetTimeCodesPerSecond(seq.fps)
+    stage.SetFramesPerSecond(seq.fps)
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(t - 1)
+    root = UsdGeom.Xform.Define(stage, "/sequence")
+    stage.SetDefaultPrim(root.GetPrim())
+    stage.GetRootLayer().customLayerData = {"name": seq.name, "fps": float(seq.fps), "num_frames": t}
+    for name, verts, faces, color in parts:
+        mesh = UsdGeom.Mesh.Define(stage, f"/sequence/{name}")
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).reshape(-1)))
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)  # a simulation mesh, not a subdivision cage
+        mesh.CreateDoubleSidedAttr(name == "garment")  # cloth is one layer thick: both sides are seen
+        mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, color))]))
+        points, extent = mesh.CreatePointsAttr(), mesh.CreateExtentAttr()
+        for i in range(t):
+            v = np.ascontiguousarray(verts[i], dtype=np.float32)
+            points.Set(Vt.Vec3fArray.FromNumpy(v), Usd.TimeCode(i))
+            extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([v.min(0), v.max(0)])), Usd.TimeCode(i))
+    with atomic_path(path) as tmp:  # its name keeps path's ending, which picks the encoding
+        if not stage.GetRootLayer().Export(str(tmp)):
+            raise SkinfreeError(f"cannot write {path}: USD refused to export the stage")
+    return path
+
+
+def blender_python() -> str:
+    """The Python that runs Blender (``bpy``) for the Alembic export: ``$SKINFREE_BLENDER_PYTHON`` when set,
+    else this interpreter when it has bpy.
+
+    Raises:
+        SkinfreeError: neither has it (the message names the extra that adds it).
+    """
+    env = os.environ.get(BLENDER_PYTHON_ENV)
+    if env:
+        exe = shutil.which(env)
+        if exe is None:
+            raise SkinfreeError(f"{BLENDER_PYTHON_ENV}={env} is not an executable Python")
+        return exe
+    if importlib.util.find_spec("bpy") is None:
+        raise SkinfreeError("--format abc writes through Blender as a Python module (bpy, for Python 3.11), which "
+                            f"is not installed: pip install 'skinfree[abc]' (or set {BLENDER_PYTHON_ENV} to a "
+                            "Python that has bpy)")
+    return sys.executable
+
+
+def export_abc(seq: GarmentSequence, path: str | os.PathLike, with_body: bool = False) -> Path:
+    """Write the sequence as an Alembic point cache (``.abc``) with Blender's exporter; returns the path.
+
+    The archive holds the objects ``garment`` and, with ``with_body``, ``body``: meshes of triangles whose
+    vertex positions are sampled at every frame, frame i at time i / fps (so a scene at the sequence's fps
+    shows frame i at frame i). Metres; y up, as Alembic files are (Blender, Maya and Houdini turn it back).
+    Blender runs in a child process (see :func:`blender_python`): its libraries and global state stay out
+    of this one, and its Python may be another environment.
+
+    Raises:
+        SkinfreeError: bpy is not available (the message names the extra), no body, or Blender failed.
+    """
+    parts = _cache_parts(seq, with_body)
+    python = blender_python()
+    path = Path(path)
+    with tempfile.TemporaryDirectory(prefix="skinfree-abc-") as work, atomic_path(path) as tmp:
+        job = Path(work) / "job.npz"
+        arrays = {f"{name}_{key}": a for name, verts, faces, _ in parts
+                  for key, a in (("vertices", verts.astype(np.float32)), ("faces", faces.astype(np.int32)))}
+        np.savez(job, fps=np.float64(seq.fps), parts=np.array([p[0] for p in parts]), **arrays)
+        # -I: the writer sees neither this folder's modules nor the caller's PYTHON* variables
+        r = subprocess.run([python, "-I", str(_ALEMBIC_WRITER), str(job), str(tmp)],
+                           capture_output=True, text=True, check=False)
+        if r.returncode != 0 or tmp.stat().st_size == 0:
+            lines = [ln for ln in (r.stderr + r.stdout).splitlines() if ln.strip()]
+            raise SkinfreeError(f"Blender could not write {path}: {lines[-1] if lines else f'exit {r.returncode}'}")
+    return path
+
+
 def export_sequence(
     seq_path: str | os.PathLike,
     fmt: str,
@@ -206,11 +330,12 @@ def export_sequence(
     Args:
         seq_path: a sequence ``.npz`` (see :mod:`skinfree.viz.sequence`).
         fmt: ``obj`` | ``ply`` (``OUT`` is a folder, default ``<SEQ stem>_<fmt>/`` beside SEQ), ``glb`` |
-            ``mp4`` | ``gif`` (``OUT`` is a file, default ``<SEQ stem>.<fmt>`` beside SEQ; an existing
-            folder gets ``<SEQ stem>.<fmt>`` inside it).
-        with_body: also export the body (obj/ply/glb; videos draw it whenever the sequence has one).
+            ``usd`` | ``abc`` | ``mp4`` | ``gif`` (``OUT`` is a file, default ``<SEQ stem>.<fmt>`` beside SEQ;
+            an existing folder gets ``<SEQ stem>.<fmt>`` inside it; a USD file may also end in ``.usda`` or
+            ``.usdc``).
+        with_body: also export the body (obj/ply/glb/usd/abc; videos draw it whenever the sequence has one).
         views: video views (``front``, ``back``, ``side``), one row each.
-        fps: video/GLB playback rate override (default: the sequence's).
+        fps: video/GLB/USD/Alembic playback rate override (default: the sequence's).
         progress: progress bar for videos.
     """
     fmt = str(fmt).lower().lstrip(".")
@@ -230,9 +355,14 @@ def export_sequence(
         target = Path(out)
         if target.is_dir():
             target = target / f"{stem}.{fmt}"
-        elif target.suffix.lower() != f".{fmt}":
-            raise SkinfreeError(f"output {target} does not end in .{fmt} (the format asked for)")
+        elif target.suffix.lower() not in _SUFFIXES.get(fmt, (f".{fmt}",)):
+            endings = " or ".join(_SUFFIXES.get(fmt, (f".{fmt}",)))
+            raise SkinfreeError(f"output {target} does not end in {endings} (the format asked for)")
     if fmt == "glb":
         return [export_glb(seq, target, with_body=with_body)]
+    if fmt == "usd":
+        return [export_usd(seq, target, with_body=with_body)]
+    if fmt == "abc":
+        return [export_abc(seq, target, with_body=with_body)]
 
     return [render_comparison_video(seq, target, views=views, progress=progress)]

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from skinfree.body import get_body
 from skinfree.data.dataset import GarmentDataset
 from skinfree.errors import SkinfreeError
 from skinfree.viz.meshplot import save_preview
@@ -35,7 +34,7 @@ def preview_dataset(
     clips = clips or ds.clip_ids()
     if not clips:
         raise SkinfreeError(f"dataset {root} has no finished clip to preview")
-    body = get_body(ds.manifest["body"])
+    body = ds.body()
     out = Path(out)
     written = []
     for cid in clips:

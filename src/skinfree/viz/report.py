@@ -13,7 +13,6 @@ import matplotlib
 import numpy as np
 from PIL import Image
 
-from skinfree.body import get_body
 from skinfree.eval.evaluate import METRIC_TITLES, METRICS, clip_source, summarize
 from skinfree.eval.methods import Method, prediction_path
 from skinfree.io import atomic_path, atomic_write_text, load_npz
@@ -25,22 +24,29 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def _fmt(k: str, v: float) -> str:
+def _fmt(k: str, v: float | None) -> str:
+    if v is None:
+        return "—"
     return f"{v:.4f}" if k == "sted" else f"{v:.2f}"
+
+
+def _badness(k: str, v: float) -> float:
+    return abs(v - 1.0) if k == "wrinkle_ratio" else v  # as wrinkled as the truth is best
 
 
 def _table(summary: dict, labels: list[str], metrics=("rmse_mm", "hausdorff_mm", "sted")) -> list[list[str]]:
     garments = sorted(summary)
     head = ["Method"] + [f"{g} {METRIC_TITLES[k]}" for g in garments for k in metrics]
     rows = [head]
-    best = {(g, k): min(summary[g][lab][k] for lab in labels) for g in garments for k in metrics}
+    best = {(g, k): min((_badness(k, summary[g][lab][k]) for lab in labels if k in summary[g][lab]), default=None)
+            for g in garments for k in metrics}
     for lab in labels:
         r = [lab]
         for g in garments:
             for k in metrics:
-                v = summary[g][lab][k]
+                v = summary[g][lab].get(k)
                 s = _fmt(k, v)
-                r.append(f"**{s}**" if len(labels) > 1 and v == best[(g, k)] else s)
+                r.append(f"**{s}**" if len(labels) > 1 and v is not None and _badness(k, v) == best[(g, k)] else s)
         rows.append(r)
     return rows
 
@@ -87,10 +93,13 @@ def write_report(results: dict, ds, out: Path, methods: list[Method], images: bo
     """Write ``out/report.md`` and ``report.html`` (tables, per-clip breakdown, error-over-time plots,
     side-by-side images) of ``results`` from :func:`~skinfree.eval.evaluate.evaluate_methods`; returns report.md."""
     summary = summarize(results, methods)
+    split = results.get("split", "test")
     md = ["# skinfree evaluation", "",
-          f"Dataset `{ds.root}`, test split ({len(results['clips'])} clips). Distances in mm (RMSE over all "
+          f"Dataset `{ds.root}`, {split} split ({len(results['clips'])} clips). Distances in mm (RMSE over all "
           "vertices and frames of a clip; Hausdorff per frame, averaged), STED unitless, Inside % = garment "
-          "vertices inside the body (winding number), averaged over frames. Means over a garment's test clips.",
+          "vertices inside the body (winding number), averaged over frames; normal error = mean angle between "
+          "predicted and true vertex normals; wrinkle ratio = the prediction's wrinkle angle over the truth's (1: as "
+          f"wrinkled, below 1: smoother). Means over a garment's {split} clips.",
           ""]
     htm = [f"<h1>skinfree evaluation</h1><p>{html.escape(md[2])}</p>"]
     for title, labels in paper_tables(summary, methods):
@@ -104,7 +113,8 @@ def write_report(results: dict, ds, out: Path, methods: list[Method], images: bo
         groups.setdefault(clip_source(ds.planned_clips.get(cid, {})), set()).add(cid)
     if len(groups) > 1:
         for g in ("procedural", "mocap"):
-            title = f"All methods — {'motion-capture' if g == 'mocap' else 'procedural'} test clips ({len(groups[g])})"
+            title = (f"All methods — {'motion-capture' if g == 'mocap' else 'procedural'} {split} clips "
+                     f"({len(groups[g])})")
             rows = _table(summarize(results, methods, groups[g]), [m.label for m in methods], METRICS)
             md += [f"## {title}", "", _md_table(rows), ""]
             htm += [f"<h2>{html.escape(title)}</h2>", _html_table(rows)]
@@ -112,7 +122,7 @@ def write_report(results: dict, ds, out: Path, methods: list[Method], images: bo
     rows = [["Clip", "Method", *[METRIC_TITLES[k] for k in METRICS]]]
     for cid, row in results["clips"].items():
         for m in methods:
-            rows.append([cid, m.label, *[_fmt(k, row[m.label][k]) for k in METRICS]])
+            rows.append([cid, m.label, *[_fmt(k, row[m.label].get(k)) for k in METRICS]])
     md += ["## Per clip", "", _md_table(rows), ""]
     htm += ["<h2>Per clip</h2>", _html_table(rows)]
     md_v, htm_v = _viewer_section(out, list(results["clips"]))
@@ -174,7 +184,7 @@ def _side_by_side(results: dict, ds, out: Path, methods: list[Method]) -> list[P
     """GT | ours | best baseline with error colour maps, at the middle frame of each test clip."""
     ours = next((m for m in methods if m.role == "ours"), None)
     others = [m for m in methods if m.kind == "baseline"]
-    body = get_body(ds.manifest.get("body", "anny"))
+    body = ds.body()
     pics = []
     for cid, row in results["clips"].items():
         shown = [m for m in [ours] if m is not None]

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from skinfree.body import get_body
 from skinfree.errors import SkinfreeError
 from skinfree.io import atomic_save_npz, load_npz
 
@@ -185,7 +184,7 @@ class GarmentSequence:
         """
         clip = dataset.load_clip(clip_id)
         template = dataset.template(clip.template)
-        body = get_body(dataset.manifest.get("body", "anny"))
+        body = dataset.body()
         body_v = dataset.body_vertices(clip)
         return cls(
             vertices=clip.garment_vertices,

@@ -40,69 +40,80 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, height: int,
     face_img = torch.full((h * w,), -1, dtype=torch.int64)
     bary_img = torch.zeros(h * w, 3, dtype=torch.float32)
     z_img = torch.full((h * w,), math.inf, dtype=torch.float32)
+    tris = _Triangles.of(xy, z, f, h, w) if len(f) else None
+    if tris is not None:
+        zbuf = torch.full((h * w,), torch.iinfo(torch.int64).max, dtype=torch.int64)
+        for pix, _, bc, t, d in nearest_fragments(zbuf, tris.chunks(), tris.candidates):
+            face_img[pix] = tris.fid[t]
+            bary_img[pix] = bc
+            z_img[pix] = d
+    return face_img.view(h, w).numpy(), bary_img.view(h, w, 3).numpy(), z_img.view(h, w).numpy()
 
-    def result():
-        return face_img.view(h, w).numpy(), bary_img.view(h, w, 3).numpy(), z_img.view(h, w).numpy()
 
-    if len(f) == 0:
-        return result()
+class _Triangles:
+    """The triangles that may cover a pixel centre, set up for :func:`nearest_fragments`: each one's first
+    corner ``a`` (K, 2), the map ``m`` (K, 4) from a pixel's offset to it to the barycentrics of the other two
+    corners, its pixel box (``j0``, ``i0``, ``nx`` columns, ``count`` pixels), its corners' depths ``zt`` (K, 3)
+    and its face id ``fid`` (K,); depths are quantised into ``dbits`` high bits of a key over ``fbits`` of id."""
 
-    p = xy[f]  # (F, 3, 2)
-    a, b, c = p[:, 0], p[:, 1], p[:, 2]
-    u, v = b - a, c - a
-    area = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-    j0, j1, i0, i1 = pixel_spans(p, h, w)
-    nx = (j1 - j0 + 1).clamp_min(0)
-    count = nx * (i1 - i0 + 1).clamp_min(0)
-    keep = (count > 0) & (area.abs() > 1e-12)
-    fid = torch.nonzero(keep).squeeze(1)
-    if len(fid) == 0:
-        return result()
-    a, u, v, area, j0, i0, nx, count = a[fid], u[fid], v[fid], area[fid], j0[fid], i0[fid], nx[fid], count[fid]
-    zt = z[f[fid]]
-    # (pixel - a) -> barycentrics (l1, l2) of corners b, c
-    m = torch.stack([v[:, 1] / area, -v[:, 0] / area, -u[:, 1] / area, u[:, 0] / area], 1)
+    def __init__(self, **fields) -> None:
+        self.__dict__.update(fields)
 
-    zlo, zhi = float(zt.min()), float(zt.max())
-    fbits = max(1, math.ceil(math.log2(len(f) + 1)))
-    dbits = 62 - fbits
-    zscale = (2**dbits - 2) / max(zhi - zlo, 1e-12)
-    empty = torch.iinfo(torch.int64).max
-    zbuf = torch.full((h * w,), empty, dtype=torch.int64)
+    @classmethod
+    def of(cls, xy: torch.Tensor, z: torch.Tensor, f: torch.Tensor, h: int, w: int) -> "_Triangles | None":
+        """The set-up of triangles ``f`` (F, 3) over vertices at pixels ``xy`` (N, 2) with depths ``z`` (N,) in an
+        ``h`` x ``w`` image; None where no triangle covers a pixel centre's box."""
+        p = xy[f]  # (F, 3, 2)
+        a, b, c = p[:, 0], p[:, 1], p[:, 2]
+        u, v = b - a, c - a
+        area = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+        j0, j1, i0, i1 = pixel_spans(p, h, w)
+        nx = (j1 - j0 + 1).clamp_min(0)
+        count = nx * (i1 - i0 + 1).clamp_min(0)
+        keep = (count > 0) & (area.abs() > 1e-12)
+        fid = torch.nonzero(keep).squeeze(1)
+        if len(fid) == 0:
+            return None
+        a, u, v, area, j0, i0, nx, count = a[fid], u[fid], v[fid], area[fid], j0[fid], i0[fid], nx[fid], count[fid]
+        zt = z[f[fid]]
+        # (pixel - a) -> barycentrics (l1, l2) of corners b, c
+        m = torch.stack([v[:, 1] / area, -v[:, 0] / area, -u[:, 1] / area, u[:, 0] / area], 1)
+        zlo, zhi = float(zt.min()), float(zt.max())
+        fbits = max(1, math.ceil(math.log2(len(f) + 1)))
+        dbits = 62 - fbits
+        return cls(a=a, m=m, j0=j0, i0=i0, nx=nx, count=count, zt=zt, fid=fid, w=w, zlo=zlo, fbits=fbits,
+                   dbits=dbits, zscale=(2**dbits - 2) / max(zhi - zlo, 1e-12), starts=torch.cumsum(count, 0) - count)
 
-    csum = torch.cumsum(count, 0)
-    starts = csum - count
-    bounds = [0]
-    while bounds[-1] < len(fid):
-        nxt = int(torch.searchsorted(csum, int(starts[bounds[-1]]) + _CHUNK, right=True))
-        bounds.append(max(nxt, bounds[-1] + 1))
-    chunks = list(zip(bounds[:-1], bounds[1:]))
+    def chunks(self) -> list[tuple[int, int]]:
+        """Ranges of triangles of about ``_CHUNK`` candidate fragments each (at least one triangle)."""
+        csum = self.starts + self.count
+        bounds = [0]
+        while bounds[-1] < len(self.fid):
+            nxt = int(torch.searchsorted(csum, int(self.starts[bounds[-1]]) + _CHUNK, right=True))
+            bounds.append(max(nxt, bounds[-1] + 1))
+        return list(zip(bounds[:-1], bounds[1:]))
 
-    def candidates(s: int, e: int):
-        cnt = count[s:e]
+    def candidates(self, s: int, e: int) -> tuple[torch.Tensor, ...]:
+        """The fragments of triangles ``s:e`` whose pixel centre lies inside: flat pixel, key, barycentrics
+        (K, 3), triangle (index into :attr:`fid`) and interpolated depth."""
+        cnt, nx = self.count[s:e], self.nx
         t = torch.repeat_interleave(torch.arange(s, e), cnt)
-        k = torch.arange(int(cnt.sum())) - torch.repeat_interleave(starts[s:e] - starts[s], cnt)
+        k = torch.arange(int(cnt.sum())) - torch.repeat_interleave(self.starts[s:e] - self.starts[s], cnt)
         q = torch.div(k, nx[t], rounding_mode="floor")
-        col = j0[t] + (k - q * nx[t])
-        row = i0[t] + q
-        dx = col.to(torch.float32) + 0.5 - a[t, 0]
-        dy = row.to(torch.float32) + 0.5 - a[t, 1]
-        mt = m[t]
+        col = self.j0[t] + (k - q * nx[t])
+        row = self.i0[t] + q
+        dx = col.to(torch.float32) + 0.5 - self.a[t, 0]
+        dy = row.to(torch.float32) + 0.5 - self.a[t, 1]
+        mt = self.m[t]
         l1 = dx * mt[:, 0] + dy * mt[:, 1]
         l2 = dx * mt[:, 2] + dy * mt[:, 3]
         l0 = 1.0 - l1 - l2
         inside = (l0 >= 0) & (l1 >= 0) & (l2 >= 0)
         t, row, col = t[inside], row[inside], col[inside]
         bc = torch.stack([l0[inside], l1[inside], l2[inside]], 1)
-        d = (bc * zt[t]).sum(1)
-        key = (((d - zlo) * zscale).clamp(0, 2**dbits - 2).to(torch.int64) << fbits) | fid[t]
-        return row * w + col, key, bc, t, d
-
-    for pix, _, bc, t, d in nearest_fragments(zbuf, chunks, candidates):
-        face_img[pix] = fid[t]
-        bary_img[pix] = bc
-        z_img[pix] = d
-    return result()
+        d = (bc * self.zt[t]).sum(1)
+        key = (((d - self.zlo) * self.zscale).clamp(0, 2**self.dbits - 2).to(torch.int64) << self.fbits) | self.fid[t]
+        return row * self.w + col, key, bc, t, d
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

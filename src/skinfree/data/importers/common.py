@@ -37,12 +37,13 @@ import torch
 from skinfree.body import get_body
 from skinfree.body.skinning import inverse_lbs, nearest_body_vertices, skinning_transforms
 from skinfree.body.smpl_body import SmplBody
-from skinfree.data.dataset import DATASET_FORMAT, DATASET_VERSION, GarmentDataset, clip_id
+from skinfree.data.dataset import (DATASET_FORMAT, DATASET_VERSION, GarmentDataset, check_output_folder, clip_id,
+                                   make_output_folder, read_manifest)
 from skinfree.data.realism import update_realism
 from skinfree.errors import SkinfreeError
 from skinfree.garments.template import GarmentTemplate, template_path
 from skinfree.geometry.sdf import BodySDF
-from skinfree.io import atomic_save_npz, atomic_write_json, read_json, remove_stale_temps
+from skinfree.io import atomic_save_npz, atomic_write_json, remove_stale_temps
 from skinfree.sim.quality import frame_quality
 
 # A garment whose vertices lie farther than this (median, metres) from the body was not simulated on it.
@@ -364,60 +365,23 @@ def import_dataset(reader: Reader, source: str | os.PathLike, out: str | os.Path
         raise SkinfreeError(f"{reader.format} data are SMPL sequences: pass --body smpl:/path/to/models "
                             f"(got {body_name!r})")
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise SkinfreeError(f"{out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / "manifest.json").exists():
-        raise SkinfreeError(f"{out} is not empty and holds no skinfree dataset; choose another --out")
+    check_output_folder(out)
     digest, files = _source_digest(reader, root, body, opts)
     if not files:
         raise SkinfreeError(f"no {reader.format} sequences under {root}")
-    mpath = out / "manifest.json"
     fresh: dict[str, GarmentTemplate] = {}
-    if mpath.exists():
-        manifest = read_json(mpath)
-        if manifest.get("format") != DATASET_FORMAT:
-            raise SkinfreeError(f"{out} holds something that is not a skinfree dataset; choose another --out")
-        if manifest.get("plan_digest") != digest:
-            raise SkinfreeError(f"{out} holds a different dataset (preset {manifest.get('preset', {}).get('name')!r}); "
-                                "choose another --out")
+    if (out / "manifest.json").exists():
+        manifest = read_manifest(out, digest)
     else:
-        seqs = reader.scan(root, body)  # reads and checks everything before anything is written
-        if not seqs:
-            raise SkinfreeError(f"no {reader.format} sequences under {root}")
-        clips, shapes, where = _plan(reader, seqs, opts)
-        first = where[sorted(clips)[0]]
-        up = opts.up
-        if up == "auto":
-            up = body.detect_up_axis(reader.load(first, body).poses, first.shape)
-        fresh = _make_templates(reader, body, clips, where, opts, up)
-        manifest = {
-            "format": DATASET_FORMAT,
-            "version": DATASET_VERSION,
-            "plan_digest": digest,
-            "preset": {"name": f"import:{reader.format}", "source": str(root.resolve()), **opts.to_dict()},
-            "body": body.name,
-            "body_shapes": shapes,
-            "templates": {n: _template_info(t, f"import:{reader.format}") for n, t in fresh.items()},
-            "clips": clips,
-            "split": {s: sorted(c for c, i in clips.items() if i["split"] == s) for s in ("train", "test")},
-            "import": {"format": reader.format, "source": str(root.resolve()), "up": up,
-                       "template_frame": opts.template_frame},
-            "versions": _versions(),
-            "seeds": {c: 0 for c in clips},
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        }
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise SkinfreeError(f"cannot create {out}: {e.strerror}") from None
-        atomic_write_json(mpath, manifest)
-    up = manifest["import"]["up"]
+        manifest, fresh = _new_manifest(reader, root, body, opts, digest)
+        make_output_folder(out)
+        atomic_write_json(out / "manifest.json", manifest)
     clips = manifest["clips"]
     # templates: written now, or rebuilt if an earlier run stopped before writing them
     missing = [n for n in manifest["templates"] if not template_path(out, n).exists()]
     if missing and not fresh:
         where = {c: _stored_sequence(i, manifest["body_shapes"]) for c, i in clips.items()}
-        fresh = _make_templates(reader, body, clips, where, opts, up, missing)
+        fresh = _make_templates(reader, body, clips, where, opts, manifest["import"]["up"], missing)
     for n in missing:
         fresh[n].save(template_path(out, n))
     ds = GarmentDataset(out)
@@ -426,31 +390,69 @@ def import_dataset(reader: Reader, source: str | os.PathLike, out: str | os.Path
     t0 = time.perf_counter()
     bar = tqdm(todo, desc=f"importing {reader.format}", unit="clip", disable=not progress, dynamic_ncols=True)
     for cid in bar:
-        info = clips[cid]
-        remove_stale_temps(ds.clip_path(cid))
-        s = _stored_sequence(info, manifest["body_shapes"])
-        data = reader.load(s, body)
-        idx = _frames(len(data.poses), opts)
-        data = SequenceData(data.poses[idx], data.transl[idx], data.garment[idx], data.faces)
-        poses, root_tr, garment = to_world(body, data, s.shape, up)
-        tpl = ds.template(info["template"])
-        if garment.shape[1] != tpl.num_vertices or not np.array_equal(data.faces, tpl.faces):
-            raise SkinfreeError(f"{s.source}: the garment has {garment.shape[1]} vertices / other faces than the "
-                                f"{info['template']!r} template ({tpl.num_vertices} vertices) of its other sequences")
-        _, quality = clip_quality(body, poses, root_tr, s.shape, garment, tpl)
-        atomic_save_npz(
-            ds.clip_path(cid),
-            garment_vertices=garment,
-            poses=poses.astype(np.float32),
-            root_translation=root_tr.astype(np.float32),
-            fps=np.array(info["fps"]),
-            bone_names=np.array(body.bone_names),
-            body_shape=np.asarray(s.shape, np.float32),
-            **{f"q_{k}": v for k, v in quality.items()},
-        )
+        _import_clip(reader, ds, cid, body, opts)
         summary["done"].append(cid)
     bar.close()
     summary["seconds"] = time.perf_counter() - t0
     if ds.clip_ids():
         update_realism(out, stale_only=True)
     return summary
+
+
+def _new_manifest(reader: Reader, root: Path, body, opts: ImportOptions,
+                  digest: str) -> tuple[dict, dict[str, GarmentTemplate]]:
+    """The manifest of a new import of ``root`` (its plan digest ``digest``) and the templates it names, from
+    a scan that reads and checks every sequence before anything is written."""
+    seqs = reader.scan(root, body)
+    if not seqs:
+        raise SkinfreeError(f"no {reader.format} sequences under {root}")
+    clips, shapes, where = _plan(reader, seqs, opts)
+    first = where[sorted(clips)[0]]
+    up = opts.up
+    if up == "auto":
+        up = body.detect_up_axis(reader.load(first, body).poses, first.shape)
+    fresh = _make_templates(reader, body, clips, where, opts, up)
+    manifest = {
+        "format": DATASET_FORMAT,
+        "version": DATASET_VERSION,
+        "plan_digest": digest,
+        "preset": {"name": f"import:{reader.format}", "source": str(root.resolve()), **opts.to_dict()},
+        "body": body.name,
+        "body_shapes": shapes,
+        "templates": {n: _template_info(t, f"import:{reader.format}") for n, t in fresh.items()},
+        "clips": clips,
+        "split": {s: sorted(c for c, i in clips.items() if i["split"] == s) for s in ("train", "test")},
+        "import": {"format": reader.format, "source": str(root.resolve()), "up": up,
+                   "template_frame": opts.template_frame},
+        "versions": _versions(),
+        "seeds": {c: 0 for c in clips},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    return manifest, fresh
+
+
+def _import_clip(reader: Reader, ds: GarmentDataset, cid: str, body, opts: ImportOptions) -> None:
+    """Read clip ``cid`` of the import ``ds`` from its source, carry it into skinfree's world and write it
+    atomically with its quality figures."""
+    info = ds.planned_clips[cid]
+    remove_stale_temps(ds.clip_path(cid))
+    s = _stored_sequence(info, ds.manifest["body_shapes"])
+    data = reader.load(s, body)
+    idx = _frames(len(data.poses), opts)
+    data = SequenceData(data.poses[idx], data.transl[idx], data.garment[idx], data.faces)
+    poses, root_tr, garment = to_world(body, data, s.shape, ds.manifest["import"]["up"])
+    tpl = ds.template(info["template"])
+    if garment.shape[1] != tpl.num_vertices or not np.array_equal(data.faces, tpl.faces):
+        raise SkinfreeError(f"{s.source}: the garment has {garment.shape[1]} vertices / other faces than the "
+                            f"{info['template']!r} template ({tpl.num_vertices} vertices) of its other sequences")
+    _, quality = clip_quality(body, poses, root_tr, s.shape, garment, tpl)
+    atomic_save_npz(
+        ds.clip_path(cid),
+        garment_vertices=garment,
+        poses=poses.astype(np.float32),
+        root_translation=root_tr.astype(np.float32),
+        fps=np.array(info["fps"]),
+        bone_names=np.array(body.bone_names),
+        body_shape=np.asarray(s.shape, np.float32),
+        **{f"q_{k}": v for k, v in quality.items()},
+    )

@@ -1,6 +1,6 @@
 """Choosing the kernel ridge base's settings on training clips only: leave-one-clip-out validation.
 
-    .venv/bin/python benchmarks/bench_kernel_cv.py --data data/bench --garment dress [--every 2]
+    .venv/bin/python experiments/kernel_cv.py --data data/bench --garment dress [--every 2]
         [--weights 10 30 100 300] [--widths 0.25 0.5 1 2] [--components 32 64] [--whiten] [--threads N]
         [--history 3 9] [--anchor-gains 0 0.25 0.5 0.75 1]
 
@@ -22,11 +22,14 @@ from __future__ import annotations
 import argparse
 import itertools
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from _frames import stack_frames
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from _frames import stack_frames  # noqa: E402
 
 
 def main() -> int:

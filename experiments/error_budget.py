@@ -1,7 +1,7 @@
 """Where our error comes from, for one garment of a trained run: the networks' image error against simple
 references, the fusion floor from exact images, and what each fusion stage adds or removes.
 
-    .venv/bin/python benchmarks/bench_error_budget.py --run runs/demo/run [--garment tshirt] [--fusion full]
+    .venv/bin/python experiments/error_budget.py --run runs/demo/run [--garment tshirt] [--fusion full]
         [--every 2] [--threads N] [--json OUT.json]
 
 Image error is the masked mean absolute error in mm of decoded position images (normals: mean angle in
@@ -20,9 +20,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # _common
 
 
 def _boundary(mask: torch.Tensor) -> torch.Tensor:
@@ -81,9 +84,8 @@ def main() -> int:
     regions = {"all": mask, "interior": mask & ~edge, "silhouette": edge}
     timg = gp.cache.template_images(g)
     copy = {"pos": enc.decode(timg["template_pos"], dim=1)[None], "nrm": (2 * timg["template_nrm"] - 1)[None]}
-    from skinfree.body import get_body
 
-    body = get_body(ds.manifest.get("body", "anny"))
+    body = ds.body()
 
     def frames_of(split: str, every: int):
         for cid in ds.clip_ids(split=split, template=g):
