@@ -19,7 +19,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q tests
 
-# every package's tests without the slow ones (the cloth simulator, network training beyond a few steps)
+# every package's tests without the slow ones (the cloth simulator, training beyond a few steps, Blender, Chromium)
 test-fast: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -m "not slow" tests
 

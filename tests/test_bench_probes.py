@@ -30,6 +30,50 @@ def test_variant_clips_keep_their_source_group_and_name_their_variant():
     assert [variant_of(c) for c in ids] == ["", "~mirror", "~mirror~speed0.8", "~speed0.8", ""]
 
 
+def test_image_errors_of_the_probes_on_known_images():
+    """``generalisation.image_error`` and ``error_budget._img_err``: mean distance (mm) or angle (degrees) over the
+    chosen pixels only; ``error_budget._boundary``: the silhouette pixels with an outside 4-neighbour."""
+    from error_budget import _boundary, _img_err
+    from generalisation import image_error
+
+    gt = torch.zeros(2, 1, 3, 4, 4)
+    pred = gt.clone()
+    pred[0, 0, 0] = 0.003  # 3 mm along x on every pixel of frame 0
+    pred[1, 0, :, 0, 0] = torch.tensor([0.0, 0.004, 0.0])  # 4 mm at one pixel of frame 1
+    pix = torch.zeros(1, 4, 4, dtype=torch.bool)
+    pix[0, 0, :2] = True
+    assert image_error(pred, gt, pix, 1000.0).tolist() == pytest.approx([3.0, 2.0])
+    assert _img_err(pred, gt, pix[:, None], "pos") == pytest.approx((1.0 + 1.0 + 4 / 3 + 0.0) / 4)  # L1 / 3 axes
+    n_gt = torch.zeros(1, 1, 3, 2, 2)
+    n_gt[:, :, 2] = 1.0
+    n_pred = n_gt.clone()
+    n_pred[0, 0, :, 0, 0] = torch.tensor([1.0, 0.0, 1.0])  # 45 degrees off, not unit length
+    assert _img_err(n_pred, n_gt, torch.ones(1, 1, 2, 2, dtype=torch.bool), "nrm") == pytest.approx(45 / 4)
+    mask = torch.zeros(1, 1, 5, 5)
+    mask[..., 1:4, 1:4] = 1.0
+    ring = _boundary(mask)[0, 0]
+    assert int(ring.sum()) == 8 and not ring[2, 2] and ring[1, 1] and not ring[0, 0]
+
+
+def test_energy_sheet_and_repeatability_rmse():
+    """``sim_energy.sheet``: an n x n vertical sheet hanging from z = 1 m, 2 (n-1)^2 triangles of consistent
+    orientation; ``sim_repeatability.frame_rmse``: per-frame vertex RMSE in mm."""
+    import numpy as np
+    from sim_energy import sheet
+    from sim_repeatability import frame_rmse
+
+    v, f = sheet(4, 0.3)
+    assert v.shape == (16, 3) and f.shape == (18, 3) and f.min() == 0 and f.max() == 15
+    assert v[:, 2].max() == pytest.approx(1.0) and v[:, 2].min() == pytest.approx(0.7) and np.all(v[:, 1] == 0)
+    normals_y = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 1]
+    assert np.all(normals_y > 0) or np.all(normals_y < 0)  # one side of the sheet faces one way
+    a = np.zeros((3, 5, 3))
+    b = a.copy()
+    b[1] += [0.003, 0.004, 0.0]  # every vertex 5 mm off in frame 1
+    b[2, 0] = [0.0, 0.0, 0.01]  # one of five vertices 10 mm off in frame 2
+    assert frame_rmse(a, b) == pytest.approx([0.0, 5.0, np.sqrt(100 / 5)])
+
+
 @pytest.mark.slow
 def test_generalisation_probes_compute_the_bases_test_error(tiny_dataset_dir):
     """The base's error is reproduced by each probe that refits it on the same frames; the height quarters hold the

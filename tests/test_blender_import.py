@@ -8,6 +8,7 @@ importer turns it back; the Alembic file is y up too and so turned).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 from blender_testutil import blender_check, blender_python
 
@@ -29,6 +30,7 @@ def _sequence() -> GarmentSequence:
     return GarmentSequence(garment, ico.faces, 12.0, body_vertices=bv, body_faces=body.faces, name="breathe")
 
 
+@pytest.mark.slow  # starts Blender
 def test_exports_import_in_blender(tmp_path, monkeypatch):
     python = blender_python(monkeypatch)
     seq = _sequence()

@@ -276,6 +276,7 @@ def test_a_walking_body_carries_its_garment(body):
     assert rms.max() < 0.015
 
 
+@pytest.mark.slow  # two simulations
 def test_air_damping_slows_the_cloth_and_bad_values_are_refused(tiny_dataset, body):
     """``SimConfig.air_damping``: the cloth's velocity decays at that rate, so a shirt dropped from its template
     onto a motionless body moves less in the same frames; a negative rate is refused."""

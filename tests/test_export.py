@@ -214,6 +214,7 @@ def test_usd_roundtrip_through_pxr(tmp_path):
         export_usd(_wobble(with_body=False), tmp_path / "x.usd", with_body=True)
 
 
+@pytest.mark.slow  # starts Blender
 def test_abc_roundtrip_through_blender(tmp_path, monkeypatch):
     from blender_testutil import blender_check, blender_python
 

@@ -110,7 +110,7 @@ def test_a_run_with_every_piece_trains_over_crossfitted_bases_and_beats_its_base
     base = net.ridge(b["template"], b["body_pos"], b["body_pos_history"])
     out = predict_views(net, b["template_pos"], b["body_pos"], names=b["template"], history=b["body_pos_history"])
     assert not torch.equal(out, base)  # the trained residual is not zero
-    assert np.isfinite(float(out.sum()))
+    assert np.isfinite(float(out.detach().sum()))
 
 
 def test_trainable_blocks_freeze_pretrained_weights_only(tmp_path):

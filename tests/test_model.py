@@ -91,9 +91,11 @@ def test_masked_loss_ignores_pixels_outside_the_mask():
     assert p.grad[(mask == 1).expand_as(p)].abs().min() > 0
 
 
-def test_only_last_two_encoder_blocks_get_gradient():
+def test_only_last_two_encoder_blocks_get_gradient(tmp_path):
     torch.manual_seed(0)
-    net = TransferNet(tiny_cfg(), 32)
+    f = tmp_path / "vit.pth"
+    torch.save(TransferNet(tiny_cfg(), 32).encoder.vit.state_dict(), f)  # freezing applies to loaded weights only
+    net = TransferNet(tiny_cfg(encoder=dict(weights=str(f))), 32)
     torch.nn.init.normal_(net.decoder.out.weight, std=0.1)  # zero init would block all gradients
     net(images(2), images(2, seed=1)).square().mean().backward()
     vit = net.encoder.vit

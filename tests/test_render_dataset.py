@@ -160,7 +160,7 @@ def test_bad_clips_give_one_line_errors(tmp_path, bad, msg):
 
 def test_unknown_split_and_empty_selection(root):
     with pytest.raises(SkinfreeError, match="split"):
-        FrameImageDataset(root, "val", image_size=RES)
+        FrameImageDataset(root, "validation", image_size=RES)
     with pytest.raises(SkinfreeError, match="no finished clips"):
         FrameImageDataset(root, "train", image_size=RES, templates=["dress"])
     with pytest.raises(SkinfreeError, match="frames 0..2"):

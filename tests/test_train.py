@@ -209,7 +209,8 @@ def test_train_run_on_rendered_frames(tiny_dataset_dir, tmp_path):
     from skinfree.train import train_run
 
     over = [o for o in TINY if not o.startswith("render.image_size")] + [
-        "render.image_size=32", "iterations=4", "val_every=4", "ckpt_every=4", "data.val_max_frames=4"]
+        "render.image_size=32", "iterations=4", "val_every=4", "ckpt_every=4", "data.val_max_frames=4",
+        "data.val_split=test"]  # the tiny preset simulates no validation clip
     run = train_run(tmp_path / "run", tiny_dataset_dir, None, over, resume=False, modality="both")
     models, cfg = load_run(run)
     assert set(models) == {"pos", "nrm"} and cfg.render.image_size == 32

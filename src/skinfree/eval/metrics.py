@@ -137,13 +137,24 @@ def sted(
         raise SkinfreeError(f"STED width must be >= 1 ring, got {width}")
     if dt <= 0:
         raise SkinfreeError(f"STED dt must be positive, got {dt}")
-    T, N = p.shape[:2]
-    e = _edges(faces, edges, N)
-    E = len(e)
+    e = _edges(faces, edges, p.shape[1])
     lg = np.linalg.norm(g[:, e[:, 0]] - g[:, e[:, 1]], axis=-1)  # (T, E)
-    lp = np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=-1)
     if (lg <= 0).any():
         raise SkinfreeError("STED: ground truth has zero-length edges")
+    spatial = _sted_spatial(p, e, lg, width)
+    temporal = _sted_temporal(p, g, dt * float(lg.mean())) if p.shape[0] > 1 else 0.0
+    total = float(np.sqrt(spatial**2 + c**2 * temporal**2))
+    if return_parts:
+        return {"spatial": spatial, "temporal": temporal, "sted": total}
+    return total
+
+
+def _sted_spatial(p: np.ndarray, e: np.ndarray, lg: np.ndarray, width: int) -> float:
+    """STED's spatial part: the mean over vertices and frames of the length-weighted deviation of the relative
+    edge differences around each vertex (see :func:`sted`); ``lg`` (T, E) the ground truth's edge lengths."""
+    T, N = p.shape[:2]
+    E = len(e)
+    lp = np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=-1)
     ed = (lp - lg) / lg
     # incidence (N, E): vertex v "sees" edge e if e touches the (width-1)-ring of v
     rows = np.concatenate([e[:, 0], e[:, 1]])
@@ -164,21 +175,14 @@ def sted(
     vals = w[coo.col] * (ed.T[coo.col] - avg[coo.row]) ** 2  # (nnz, T)
     flat = (coo.row[:, None] * T + np.arange(T)[None]).ravel()
     m2 = np.bincount(flat, weights=vals.ravel(), minlength=N * T).reshape(N, T)[has]
-    s0 = s0[has]
-    dev = np.sqrt(m2 / s0)
-    spatial = float(dev.mean())
+    return float(np.sqrt(m2 / s0[has]).mean())
 
-    if T > 1:
-        tau = dt * float(lg.mean())
-        tg = np.sqrt(((g[1:] - g[:-1]) ** 2).sum(-1) + tau**2)
-        tp = np.sqrt(((p[1:] - p[:-1]) ** 2).sum(-1) + tau**2)
-        temporal = float((np.abs(tp - tg) / tg).mean())
-    else:
-        temporal = 0.0
-    total = float(np.sqrt(spatial**2 + c**2 * temporal**2))
-    if return_parts:
-        return {"spatial": spatial, "temporal": temporal, "sted": total}
-    return total
+
+def _sted_temporal(p: np.ndarray, g: np.ndarray, tau: float) -> float:
+    """STED's temporal part: the mean relative difference of the vertices' space-time steps (see :func:`sted`)."""
+    tg = np.sqrt(((g[1:] - g[:-1]) ** 2).sum(-1) + tau**2)
+    tp = np.sqrt(((p[1:] - p[:-1]) ** 2).sum(-1) + tau**2)
+    return float((np.abs(tp - tg) / tg).mean())
 
 
 @dataclass

@@ -201,11 +201,6 @@ class RidgeBase(nn.Module):
             self.history = ()
         return self
 
-    def uses_sides(self) -> bool:
-        """False: the per-side kernels (``model.base_side_kernel``) were removed; answered for callers that
-        still ask before passing ``side_weight`` to :meth:`fit`."""
-        return False
-
     def uses_history(self) -> bool:
         """Whether :meth:`fit` and :meth:`forward` take the body images of earlier frames."""
         return bool(self.history) and self.kernel > 0
@@ -213,8 +208,7 @@ class RidgeBase(nn.Module):
     @torch.no_grad()
     def fit(self, garment: str, body: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
             template: torch.Tensor | None = None, history: torch.Tensor | None = None,
-            loose: bool = False, body_weight: torch.Tensor | None = None,
-            side_weight: torch.Tensor | None = None) -> dict[str, float]:
+            loose: bool = False, body_weight: torch.Tensor | None = None) -> dict[str, float]:
         """Fit one garment.
 
         Args:
@@ -230,7 +224,6 @@ class RidgeBase(nn.Module):
             body_weight: (V, 1, H, W) in [0, 1], how much each body pixel counts in the components (None: all
                 alike); with ``garment_bones`` the share of its skinning on the bones that carry the garment
                 (:meth:`~skinfree.render.image_dataset.RenderCache.garment_bone_weight`), which it then needs.
-            side_weight: ignored (see :meth:`uses_sides`).
 
         Returns:
             ``frames``, ``components`` and ``train_mae`` (mean |ridge - target| over the garment pixels, image units).

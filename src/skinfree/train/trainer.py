@@ -253,29 +253,26 @@ def _ridge_inputs(ds: Dataset, items: list[dict], idx: list[int], g: str, modali
     hkey = history_key(modality)
     out = {"body": torch.stack([items[i][f"body_{modality}"] for i in idx]).float(),
            "target": torch.stack([items[i][f"target_{modality}"] for i in idx]).float(), "history": None,
-           "weight": None, "sides": None}
+           "weight": None}
     if ridge.uses_history():
         if hkey not in items[idx[0]]:
             raise SkinfreeError(f"model.base_history needs dataset items with {hkey!r} (the body images of "
                                 f"earlier frames); this dataset's items have none (set model.base_history=[] "
                                 f"to use the current frame only)")
         out["history"] = torch.stack([items[i][hkey] for i in idx]).float()
-    if ridge.garment_bones or ridge.uses_sides():
+    if ridge.garment_bones:
         fds = _frame_dataset(ds)
         if fds is None:
-            raise SkinfreeError("model.base_garment_bones and base_side_kernel need a rendered dataset (its "
-                                "body raster and skinning); set them to false / 0")
-        if ridge.garment_bones:
-            out["weight"] = fds.garment_bone_weight(g)  # type: ignore[attr-defined]
-        if ridge.uses_sides():
-            out["sides"] = fds.side_bone_weight(g, ridge.garment_bones)  # type: ignore[attr-defined]
+            raise SkinfreeError("model.base_garment_bones needs a rendered dataset (its body raster and "
+                                "skinning); set it to false")
+        out["weight"] = fds.garment_bone_weight(g)  # type: ignore[attr-defined]
     return out
 
 
 def _fit_group(ridge, ds: Dataset, items: list[dict], idx: list[int], g: str, modality: str, loose: bool) -> dict:
     x = _ridge_inputs(ds, items, idx, g, modality, ridge)
     return ridge.fit(g, x["body"], x["target"], items[idx[0]]["mask"].float(),
-                     items[idx[0]][f"template_{modality}"].float(), x["history"], loose, x["weight"], x["sides"])
+                     items[idx[0]][f"template_{modality}"].float(), x["history"], loose, x["weight"])
 
 
 def _garment_groups(items: list[dict]) -> dict[str, list[int]]:
@@ -355,20 +352,9 @@ def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tens
     return (sq / max(cnt, 1e-12)) ** 0.5
 
 
-def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Dataset | None,
-                  run_dir: Path, dist: DistInfo, resume: bool = False, quiet: bool = False,
-                  on_step: Callable[[int], None] | None = None) -> dict:
-    """Train one modality's network into ``run_dir / modality``; returns its final ``state.json``.
-
-    ``on_step(step)`` is called after each optimiser step (tests use it to simulate a crash).
-    """
-    from torch.nn.parallel import DistributedDataParallel as DDP
-
-    ckdir = run_dir / modality
-    device = dist.device
-    if cfg.batch_size % dist.world:
-        raise SkinfreeError(f"batch_size {cfg.batch_size} is not divisible by the {dist.world} processes")
-    resuming = resume and has_checkpoint(ckdir)
+def _build(cfg: TrainConfig, modality: str, ckdir: Path, device: torch.device, resuming: bool):
+    """The network, its trainable parameters, the optimiser and the state, restored from ``ckdir`` when
+    ``resuming``."""
     torch.manual_seed(cfg.seed * 7919 + _MODALITY_SEED[modality])
     net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=not resuming).to(device)
     params = [p for p in net.parameters() if p.requires_grad]
@@ -384,15 +370,14 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
             raise SkinfreeError(f"{ckdir / 'optim.pt'} does not fit this network ({e})") from None
         _set_rng_state(optim_state["rng"], device)
         net.to(device)
-    step = int(state["step"])
-    state["iterations"] = cfg.iterations
-    if step >= cfg.iterations:
-        if dist.is_main:
-            log.info("%s: already trained for %d steps", modality, step)
-        return state
+    return net, params, opt, state
 
-    first = train_ds[0]
-    check_item(first, modality, cfg.render.image_size)
+
+def _prepare_data(cfg: TrainConfig, net: TransferNet, modality: str, train_ds: Dataset, val_ds: Dataset | None,
+                  resuming: bool, talk: bool) -> tuple[Dataset, Dataset | None]:
+    """Cache the datasets, fit the ridge base, and wrap the training frames with their cross-fitted bases
+    (``model.base_crossfit``); sets the residual scale (``model.residual_scale: auto``) on a fresh network."""
+    check_item(train_ds[0], modality, cfg.render.image_size)
     if cfg.data.cache:
         train_ds = CachedModality(train_ds, modality)
         if cfg.data.num_workers > 0:
@@ -400,112 +385,160 @@ def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Da
         if val_ds is not None:
             val_ds = CachedModality(val_ds, modality)
     if net.ridge is not None and not resuming:
-        fit_ridge_base(net, train_ds, modality, quiet or not dist.is_main)
+        fit_ridge_base(net, train_ds, modality, not talk)
     bases = crossfit_bases(cfg, train_ds, modality) if net.ridge is not None and cfg.model.base_crossfit else None
     if cfg.model.residual_scale == "auto" and not resuming:
         net.residual_scale.fill_(residual_rms(net, train_ds, modality, bases))
-        if dist.is_main and not quiet:
+        if talk:
             log.info("%s: residual scale %.5f (RMS of the training residual)", modality, float(net.residual_scale))
-    if bases is not None:
-        train_ds = _WithBase(train_ds, bases)
+    return (train_ds if bases is None else _WithBase(train_ds, bases)), val_ds
+
+
+@dataclass
+class _Loop:
+    """What the training loop's checkpoints, validation and logs share."""
+
+    cfg: TrainConfig
+    modality: str
+    net: TransferNet
+    opt: torch.optim.Optimizer
+    state: dict
+    ckdir: Path
+    dist: DistInfo
+    val_ds: Dataset | None
+    writer: object | None
+    t0: float = 0.0
+    elapsed0: float = 0.0
+
+    def save(self, step: int) -> None:
+        self.state.update(step=step, finished=step >= self.cfg.iterations, world_size=self.dist.world,
+                          samples_seen=step * self.cfg.batch_size,
+                          elapsed_s=self.elapsed0 + time.monotonic() - self.t0)
+        if self.dist.is_main:
+            save_checkpoint(self.ckdir, self.net.state_dict(),
+                            {"optimizer": self.opt.state_dict(), "rng": _rng_state(self.dist.device)}, self.state,
+                            metadata={"modality": self.modality})
+        _barrier(self.dist)
+
+    def validate(self, step: int) -> None:
+        if self.val_ds is None:
+            return
+        res = evaluate_network(self.net, self.val_ds, self.modality, max(1, self.cfg.batch_size // self.dist.world),
+                               self.dist.device, self.dist)
+        res["step"] = step
+        self.state["history"].append(res)
+        if self.writer is not None:
+            w = self.writer
+            w.add_scalar("val/masked_l1", res["mae"], step)  # type: ignore[attr-defined]
+            w.add_scalar("val/copy_template_masked_l1", res["baseline_mae"], step)  # type: ignore[attr-defined]
+            w.add_scalar("val/loss", res["loss"], step)  # type: ignore[attr-defined]
+            log.info("%s: step %d: held-out masked L1 %.5f (copy-template baseline %.5f, ratio %.3f)", self.modality,
+                     step, res["mae"], res["baseline_mae"], res["mae"] / max(res["baseline_mae"], 1e-12))
+
+    def log_train(self, step: int, lr: float, avg: float, rate: float, bar) -> None:
+        if self.writer is not None:
+            for k, v in (("train/loss", avg), ("train/lr", lr), ("train/samples_per_s", rate)):
+                self.writer.add_scalar(k, v, step)  # type: ignore[attr-defined]
+        bar.set_postfix(loss=f"{avg:.4f}", fps=f"{rate:.1f}")
+
+    def halt(self, step: int, stop: "_StopFlag") -> bool:
+        """Save and say whether to stop, on a signal (raises :class:`TrainingInterrupted`) or on
+        ``max_minutes``."""
+        cfg = self.cfg
+        out_of_time = cfg.max_minutes is not None and time.monotonic() - self.t0 > 60 * cfg.max_minutes
+        if not (_all_sum(self.dist, [float(stop.requested or out_of_time)])[0] > 0 and step < cfg.iterations):
+            return False
+        hist = self.state["history"]
+        if self.val_ds is not None and out_of_time and not stop.requested and (not hist or hist[-1]["step"] != step):
+            self.validate(step)
+        self.save(step)
+        if stop.requested:
+            raise TrainingInterrupted(f"{self.modality}: interrupted at step {step}; checkpoint saved "
+                                      f"in {self.ckdir}, continue with --resume")
+        if self.dist.is_main:
+            log.info("%s: stopped after %.1f minutes at step %d (max_minutes)", self.modality, cfg.max_minutes, step)
+        return True
+
+
+def _step(cfg: TrainConfig, model, opt, params: list, batch: dict, modality: str, lr: float,
+          device: torch.device, step: int) -> float:
+    """One optimiser step on ``batch``; returns its loss (refuses a non-finite one)."""
+    tmpl, body, tgt, mask = _to(batch, modality_keys(modality), device)
+    for g in opt.param_groups:
+        g["lr"] = lr
+    with _autocast(cfg, device):
+        pred = predict_views(model, tmpl, body, names=batch.get("template"), history=_history(batch, modality, device),
+                             base=batch["base"].to(device) if "base" in batch else None)
+    loss = masked_l1(pred.float(), tgt, mask).mean()
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.optim.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
+    opt.step()
+    loss_v = float(loss.detach())
+    if not math.isfinite(loss_v):
+        raise SkinfreeError(f"{modality}: training diverged (loss {loss_v}) at step {step + 1}; lower optim.lr")
+    return loss_v
+
+
+def train_network(cfg: TrainConfig, modality: str, train_ds: Dataset, val_ds: Dataset | None,
+                  run_dir: Path, dist: DistInfo, resume: bool = False, quiet: bool = False,
+                  on_step: Callable[[int], None] | None = None) -> dict:
+    """Train one modality's network into ``run_dir / modality``; returns its final ``state.json``.
+
+    ``on_step(step)`` is called after each optimiser step (tests use it to simulate a crash).
+    """
+    from torch.nn.parallel import DistributedDataParallel as DDP
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm.auto import tqdm
+
+    ckdir, device = run_dir / modality, dist.device
+    if cfg.batch_size % dist.world:
+        raise SkinfreeError(f"batch_size {cfg.batch_size} is not divisible by the {dist.world} processes")
+    resuming = resume and has_checkpoint(ckdir)
+    net, params, opt, state = _build(cfg, modality, ckdir, device, resuming)
+    step = int(state["step"])
+    state["iterations"] = cfg.iterations
+    if step >= cfg.iterations:
+        if dist.is_main:
+            log.info("%s: already trained for %d steps", modality, step)
+        return state
+    talk = dist.is_main and not quiet
+    train_ds, val_ds = _prepare_data(cfg, net, modality, train_ds, val_ds, resuming, talk)
     model = DDP(net, device_ids=[device.index] if device.type == "cuda" else None) if dist.world > 1 else net
     sched = SampleSchedule(len(train_ds), cfg.batch_size, cfg.seed)  # type: ignore[arg-type]
-    writer = None
+    writer = SummaryWriter(str(run_dir / "tb" / modality), purge_step=step if step > 0 else None) \
+        if dist.is_main else None
     if dist.is_main:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir / "tb" / modality), purge_step=step if step > 0 else None)
         log.info("%s: %d trainable of %d parameters, %d training frames%s, step %d of %d", modality,
                  net.num_parameters(True), net.num_parameters(), len(train_ds),  # type: ignore[arg-type]
                  f", {len(val_ds)} validation frames" if val_ds is not None else "",  # type: ignore[arg-type]
                  step, cfg.iterations)
-
-    elapsed0 = float(state.get("elapsed_s", 0.0))
-
-    def save() -> None:
-        state.update(step=step, finished=step >= cfg.iterations, world_size=dist.world,
-                     samples_seen=step * cfg.batch_size, elapsed_s=elapsed0 + time.monotonic() - t0)
-        if dist.is_main:
-            save_checkpoint(ckdir, net.state_dict(),
-                            {"optimizer": opt.state_dict(), "rng": _rng_state(device)}, state,
-                            metadata={"modality": modality})
-        _barrier(dist)
-
-    def validate() -> None:
-        if val_ds is None:
-            return
-        res = evaluate_network(net, val_ds, modality, max(1, cfg.batch_size // dist.world), device, dist)
-        res["step"] = step
-        state["history"].append(res)
-        if writer is not None:
-            writer.add_scalar("val/masked_l1", res["mae"], step)
-            writer.add_scalar("val/copy_template_masked_l1", res["baseline_mae"], step)
-            writer.add_scalar("val/loss", res["loss"], step)
-            log.info("%s: step %d: held-out masked L1 %.5f (copy-template baseline %.5f, ratio %.3f)",
-                     modality, step, res["mae"], res["baseline_mae"], res["mae"] / max(res["baseline_mae"], 1e-12))
-
-    from tqdm.auto import tqdm
-
+    loop = _Loop(cfg, modality, net, opt, state, ckdir, dist, val_ds, writer,
+                 time.monotonic(), float(state.get("elapsed_s", 0.0)))
     bar = tqdm(total=cfg.iterations, initial=step, desc=f"train {modality}", unit="step",
-               disable=True if (quiet or not dist.is_main) else None, dynamic_ncols=True, mininterval=1.0)
-    t0 = time.monotonic()
+               disable=True if not talk else None, dynamic_ncols=True, mininterval=1.0)
     t_log, n_log, loss_acc = time.monotonic(), 0, 0.0
     net.train()
-    keys = modality_keys(modality)
     try:
         with _StopFlag() as stop:
             for batch in _batches(cfg, train_ds, sched, step, dist):
-                tmpl, body, tgt, mask = _to(batch, keys, device)
                 lr = lr_at(cfg, step)
-                for g in opt.param_groups:
-                    g["lr"] = lr
-                with _autocast(cfg, device):
-                    pred = predict_views(model, tmpl, body, names=batch.get("template"),
-                                         history=_history(batch, modality, device),
-                                         base=batch["base"].to(device) if "base" in batch else None)
-                loss = masked_l1(pred.float(), tgt, mask).mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if cfg.optim.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
-                opt.step()
-                step += 1
-                loss_v = float(loss.detach())
-                if not math.isfinite(loss_v):
-                    raise SkinfreeError(f"{modality}: training diverged (loss {loss_v}) at step {step}; "
-                                        f"lower optim.lr")
-                loss_acc += loss_v
-                n_log += 1
+                loss_acc += _step(cfg, model, opt, params, batch, modality, lr, device, step)
+                step, n_log = step + 1, n_log + 1
                 bar.update(1)
                 if step % cfg.log_every == 0 or step == cfg.iterations:
                     avg = _all_sum(dist, [loss_acc / n_log])[0] / dist.world
-                    rate = n_log * cfg.batch_size / max(time.monotonic() - t_log, 1e-9)
-                    if writer is not None:
-                        writer.add_scalar("train/loss", avg, step)
-                        writer.add_scalar("train/lr", lr, step)
-                        writer.add_scalar("train/samples_per_s", rate, step)
-                    bar.set_postfix(loss=f"{avg:.4f}", fps=f"{rate:.1f}")
+                    loop.log_train(step, lr, avg, n_log * cfg.batch_size / max(time.monotonic() - t_log, 1e-9), bar)
                     t_log, n_log, loss_acc = time.monotonic(), 0, 0.0
                 if on_step is not None:
                     on_step(step)
                 if step % cfg.val_every == 0 or step == cfg.iterations:
-                    validate()
-                out_of_time = cfg.max_minutes is not None and time.monotonic() - t0 > 60 * cfg.max_minutes
-                halt = _all_sum(dist, [float(stop.requested or out_of_time)])[0] > 0
-                if halt and step < cfg.iterations:
-                    if (val_ds is not None and out_of_time and not stop.requested
-                            and (not state["history"] or state["history"][-1]["step"] != step)):
-                        validate()
-                    save()
-                    if stop.requested:
-                        raise TrainingInterrupted(f"{modality}: interrupted at step {step}; checkpoint saved "
-                                                  f"in {ckdir}, continue with --resume")
-                    if dist.is_main:
-                        log.info("%s: stopped after %.1f minutes at step %d (max_minutes)", modality,
-                                 cfg.max_minutes, step)
+                    loop.validate(step)
+                if loop.halt(step, stop):
                     break
                 if step % cfg.ckpt_every == 0 or step == cfg.iterations:
-                    save()
+                    loop.save(step)
     finally:
         bar.close()
         if writer is not None:
