@@ -11,15 +11,17 @@ Everything is measured on the training and validation splits (the test clips are
    validation frames. A base that fits its own frames far better than new ones leaves the network a training
    residual unlike the one it meets on new motion.
 2. **One clip overfitted** (``--overfit N`` steps on the frames of one training clip, over the leave-one-clip-out
-   base of that clip): can the network fit a residual it sees again and again? ``plain`` is the CPU config as
-   committed before this probe, the other variants add the pieces named below.
+   base of that clip): can the network fit a residual it sees again and again? ``plain`` is the CPU config without the
+   pieces named below (the CPU default has them all: ``scale+crossfit+skip``). It also prints what one fixed image
+   (the clip's mean residual) added to the base reaches: a network that does no better has learnt only that.
 3. **Each variant trained** ``--steps`` steps on all training frames from the same initial weights and batches:
    training loss and validation image error every 50 steps, and the gradient norm per block (encoder,
    cross-attention, decoder, pixel path, output layer) at steps 0, 50 and the last.
 
 Variants combine, with ``+``: ``scale`` (``model.residual_scale=auto``: the decoder's output times the training
 residual's RMS), ``crossfit`` (``model.base_crossfit=5``: trained over out-of-fold bases), ``skip``
-(``model.decoder.skip_channels=32``: a full-resolution path from the template, body and base images), ``l2``
+(``model.decoder.skip_channels=32``: a full-resolution path from the template, body and base images and the body's
+and base's offsets from the template in units of their training RMS), ``l2``
 (a squared loss instead of the L1), ``lr1e3`` (learning rate 1e-3).
 """
 
@@ -169,6 +171,11 @@ def main() -> int:
         if cfg.model.residual_scale == "auto":
             res = (tr["target_pos"][idx_pool] - base[idx_pool]) * trmask[idx_pool]
             net.residual_scale.fill_(float(res.pow(2).sum() / (3 * trmask[idx_pool].sum())) ** 0.5)
+        if net.decoder.skip is not None:
+            m3 = trmask[idx_pool].expand(-1, -1, 3, -1, -1) > 0.5
+            t = tr["template_pos"][idx_pool]
+            net.offset_scale.copy_(torch.tensor([float((x - t)[m3].pow(2).mean().sqrt())
+                                                 for x in (tr["body_pos"][idx_pool], base[idx_pool])]))
         params = [p for p in net.parameters() if p.requires_grad]
         opt = torch.optim.Adam(params, lr=cfg.optim.lr, betas=tuple(cfg.optim.betas))
         gen = torch.Generator().manual_seed(cfg.seed)
@@ -199,8 +206,15 @@ def main() -> int:
         e0 = float((loo[sel] - tr["target_pos"][sel]).norm(dim=2)[:, pix].mean()) * mm
         print(f"\noverfit one training clip ({one}, {len(sel)} frames, over its leave-one-clip-out base): "
               f"base {e0:.2f} mm")
+        mean_res = (tr["target_pos"][sel] - loo[sel]).mean(0, keepdim=True)
+        e_static = float((loo[sel] + mean_res - tr["target_pos"][sel]).norm(dim=2)[:, pix].mean()) * mm
+        print(f"  the base plus one fixed image (the clip's mean residual): {e_static:.2f} mm "
+              f"({e_static / e0:.2f}x the base)")
         for v in a.overfit_variants:
-            net, s = train(v.replace("+crossfit", ""), sel, loo, a.overfit, lambda *_: None)
+            def curve(step, net, loss, grads, v=v):
+                if loss is not None and step % 100 == 0:
+                    print(f"    {v} step {step}: training loss {loss:.5f}", flush=True)
+            net, s = train(v.replace("+crossfit", ""), sel, loo, a.overfit, curve)
             with torch.no_grad():
                 net.eval()
                 pred = torch.cat([forward(net, tr, torch.from_numpy(b), loo) for b in np.array_split(sel, 4)])

@@ -27,6 +27,7 @@ model:
     res_blocks: 2
     min_channels: 32
     groups: 8
+    skip_channels: 32         # beyond the paper: a full-resolution path from the template, body and base pixels
   separate_body_encoder: false
   base: ridge
   base_components: 128        # the ridge base reads 128 components of the body image (32 before)
@@ -39,6 +40,8 @@ model:
   base_anchor_gain: 0.5        # beyond the paper: a loose garment's pixel follows its body pixel by a fitted factor
   base_anchor_gain_loose_only: true
   base_garment_bones: true      # beyond the paper: the ridge base weighs body pixels by the garment's bones
+  residual_scale: auto          # the decoder's output in units of the training residual's RMS
+  base_crossfit: 5              # the network trains over out-of-fold bases, the residual it meets on new motion
 data:
   val_split: val
   val_max_frames: 64

@@ -27,6 +27,7 @@ model:
     res_blocks: 2
     min_channels: 32
     groups: 8
+    skip_channels: 0          # the paper's decoder sees the tokens only
   separate_body_encoder: false
   base: template              # the paper: output = template + decoder residual
   base_components: 32
@@ -39,6 +40,8 @@ model:
   base_anchor_gain: 0.0
   base_anchor_gain_loose_only: false
   base_garment_bones: false
+  residual_scale: 1.0
+  base_crossfit: 0
 data:
   val_split: val
   val_max_frames: 256

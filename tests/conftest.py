@@ -1,4 +1,4 @@
-"""Shared fixtures: the real anny body and a real simulated `tiny` dataset (built once per test session)."""
+"""Shared fixtures: the real anny body and a real simulated `tiny` dataset (built once per test run)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Oracle tests on a real simulated frame: fusion fed with images rendered from the ground-truth garment
-(a perfect transfer network) must recover it. Uses the session's simulated `tiny` dataset (conftest)."""
+(a perfect transfer network) must recover it. Uses the test run's simulated `tiny` dataset (conftest)."""
 
 import numpy as np
 import pytest

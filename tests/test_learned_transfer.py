@@ -13,7 +13,7 @@ from skinfree.train import load_run, make_train_config, train
 from skinfree.train.checkpoint import load_checkpoint
 from skinfree.train.data import collate
 from skinfree.train.synthetic import SyntheticFrames
-from skinfree.train.trainer import crossfit_bases, crossfit_folds, fit_ridge_base, residual_rms
+from skinfree.train.trainer import crossfit_bases, crossfit_folds, fit_ridge_base, offset_rms, residual_rms
 
 torch.set_num_threads(1)
 
@@ -45,13 +45,32 @@ def test_the_pixel_path_starts_at_the_base_and_changes_the_output_per_pixel():
              - (predict_views(net, b["template_pos"], b["body_pos"], base=base) - base)).abs()
     # the residual answers to that pixel where it is, through the pixel path alone
     assert float(d[..., 5, 7].max()) > 3 * float(d[..., 12:, :].max())
-    no_path = TransferNet(tiny("model.base=template", "model.base_anchor=false", "model.base_kernel=0").model, 16,
-                          load_pretrained=False)
+    no_path = TransferNet(tiny("model.base=template", "model.base_anchor=false", "model.base_kernel=0",
+                               "model.decoder.skip_channels=0").model, 16, load_pretrained=False)
     torch.nn.init.normal_(no_path.decoder.out.weight, std=0.1)
     with torch.no_grad():
         r1 = predict_views(no_path, b["template_pos"], b["body_pos"], base=base) - base
         r2 = predict_views(no_path, b["template_pos"], b["body_pos"], base=base2) - base2
     torch.testing.assert_close(r1, r2)  # the paper's decoder sees the tokens only
+
+
+def test_the_pixel_path_sees_the_offsets_from_the_template_in_units_of_their_rms():
+    cfg = tiny("model.decoder.skip_channels=8", "model.base=template", "model.base_anchor=false",
+               "model.base_kernel=0")
+    net = TransferNet(cfg.model, 16, load_pretrained=False)
+    ds = SyntheticFrames(8, 16)
+    b = collate([ds[i] for i in range(8)])
+    t, body = b["template_pos"][:, 0], b["body_pos"][:, 0]
+    scale = offset_rms(net, ds, "pos", None)
+    m = b["mask"][:, 0].expand_as(t) > 0.5
+    assert float(scale[0]) == pytest.approx(float((body - t)[m].pow(2).mean().sqrt()), rel=1e-4)
+    assert float(scale[1]) == pytest.approx(1e-6)  # the template base has no offset: floored, not zero
+    net.offset_scale.copy_(scale)
+    px = net.pixel_inputs(t, body, t)
+    assert px.shape == (8, 15, 16, 16)
+    torch.testing.assert_close(px[:, 9:12], (body - t) / scale[0])
+    off = px[:, 9:12][m]
+    assert 0.5 < float(off.pow(2).mean().sqrt()) < 2.0  # order one, whatever the images' own scale
 
 
 def test_the_residual_scale_multiplies_the_decoders_output():
@@ -77,6 +96,7 @@ def test_crossfit_folds_keep_a_clips_frames_together_and_use_every_fold():
         assert len({int(k) for k, x in zip(f, clips) if x == c}) == 1
     assert sorted(set(f.tolist())) == [0, 1, 2]
     assert set(crossfit_folds(["a", "b"], 5).tolist()) == {0, 1}  # fewer clips than folds: one clip a fold
+    assert set(crossfit_folds(["a", "a"], 5).tolist()) == {0}
     with pytest.raises(SkinfreeError, match="base_crossfit"):
         tiny("model.base=ridge", "model.base_crossfit=1")
 
@@ -92,6 +112,12 @@ def test_crossfitted_bases_come_from_ridges_that_never_saw_the_clip():
     assert oof.shape == inside.shape
     # a kernel ridge fits its own frames better than frames of clips it did not see
     assert residual_rms(net, tr, "pos", oof) > 1.2 * residual_rms(net, tr, "pos", None)
+    # one clip cannot be held out: its frames keep the base fitted on them, and a warning says so
+    one = SyntheticFrames(12, 16, clips=1)
+    fit_ridge_base(net, one, "pos", quiet=True)
+    b1 = collate([one[i] for i in range(len(one))])
+    torch.testing.assert_close(crossfit_bases(cfg, one, "pos"),
+                               net.ridge(b1["template"], b1["body_pos"], b1["body_pos_history"]).float())
 
 
 def test_a_run_with_every_piece_trains_over_crossfitted_bases_and_beats_its_base(tmp_path):
@@ -103,7 +129,7 @@ def test_a_run_with_every_piece_trains_over_crossfitted_bases_and_beats_its_base
     models, saved = load_run(run)
     net = models["pos"]
     assert saved.model.residual_scale == "auto" and 0 < float(net.residual_scale) < 0.5  # set from the residual
-    assert net.decoder.skip is not None
+    assert net.decoder.skip is not None and (net.offset_scale != 1).all()  # set from the training frames
     hist = load_checkpoint(run / "pos", with_optim=False)[2]["history"]
     assert hist[-1]["mae"] < hist[-1]["baseline_mae"]
     b = collate([va[i] for i in range(4)])

@@ -18,7 +18,7 @@ def test_demo_pipeline_tiny(tmp_path, tiny_dataset_dir):
     from skinfree.pipeline.demo import run_demo
 
     out = tmp_path / "demo"
-    # reuse the session's simulated tiny clips (generation resumes: nothing left to simulate)
+    # reuse the test run's simulated tiny clips (generation resumes: nothing left to simulate)
     shutil.copytree(tiny_dataset_dir, out / "data", ignore=shutil.ignore_patterns("render_cache"))
     r = run_demo(out, preset="tiny", iterations=8, train_minutes=2.0, jobs=1, progress=False)
     files = {k: Path(v) for k, v in r["files"].items()}

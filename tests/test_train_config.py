@@ -107,9 +107,11 @@ def _flat(d: dict, prefix: str = ""):
 def test_a_new_setting_at_its_old_value_keeps_run_identities():
     from skinfree.train.config import identity_dict, make_train_config
 
-    # the CPU config anchors, adds the kernel and weighs by the garment's bones since; the runs of then did none
+    # the CPU config anchors, adds the kernel, weighs by the garment's bones, scales the residual, cross-fits the
+    # base and has a pixel path since; the runs of then did none
     old_defaults = ["model.base_anchor=false", "model.base_kernel=0", "model.base_kernel_rank=0",
-                    "model.base_garment_bones=false"]
+                    "model.base_garment_bones=false", "model.residual_scale=1.0", "model.base_crossfit=0",
+                    "model.decoder.skip_channels=0"]
     new = set(_flat(identity_dict(make_train_config("cpu", old_defaults)))) - _RECORDED_KEYS
     assert not new, f"settings {sorted(new)} are new: add them to ADDED_KEYS with the value earlier runs had"
     assert identity_dict(make_train_config("cpu"))["model"]["base_anchor"] is True  # another value counts

@@ -37,7 +37,8 @@ from skinfree.errors import SkinfreeError
 NETWORK_ABLATIONS: dict[str, list[str]] = {
     "no_body_attn": ["model.refine.body_attention=false"],
     "resnet_encoder": ["model.encoder.arch=resnet50"],
-    "template_base": ["model.base=template", "model.base_anchor=false", "model.base_kernel=0"],
+    "template_base": ["model.base=template", "model.base_anchor=false", "model.base_kernel=0",
+                      "model.decoder.skip_channels=0", "model.residual_scale=1.0"],
     "no_kernel": ["model.base_kernel=0"],
     "no_anchor": ["model.base_anchor=false", "model.base_kernel=0"],
     "no_history": ["model.base_history=[]"],

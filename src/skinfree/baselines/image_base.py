@@ -84,7 +84,8 @@ class ImageVariantConfig:
         # the paper's variants add their residual to the template; the ridge base is per garment name, and
         # these baselines name their per-frame templates (IT + LBS) or have none of ours
         cfg = make_train_config(self.train_config, ["model.base=template", "model.base_anchor=false",
-                                                    "model.base_kernel=0", *self.train_overrides])
+                                                    "model.base_kernel=0", "model.decoder.skip_channels=0",
+                                                    "model.residual_scale=1.0", *self.train_overrides])
         if cfg.model.base != "template":
             raise SkinfreeError(f"the image baselines take model.base=template only, got {cfg.model.base!r}")
         return cfg

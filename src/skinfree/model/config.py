@@ -70,9 +70,9 @@ class DecoderConfig:
         min_channels: narrowest width of the upsampling path.
         groups: GroupNorm groups (batch-independent, so data-parallel runs match single-process ones).
         skip_channels: width of a full-resolution path from the pixel-aligned inputs (template, posed body and
-            base images) into the decoder's last stage (0: none, the paper's decoder sees the tokens only).
-            Tokens cover 8x8 pixels; a residual that changes from pixel to pixel (a hem's edge, a fold) needs
-            the pixels themselves.
+            base images, and the body's and base's offsets from the template in units of their training RMS)
+            into the decoder's last stage (0: none, the paper's decoder sees the tokens only). Without it the
+            network learns the mean residual and little else (docs/findings.md, networks).
     """
 
     channels: int = 256
@@ -129,6 +129,7 @@ class ModelConfig:
             base fitted on the other clips, in this many folds of clips (0: over the base fitted on every
             training frame). A kernel ridge nearly interpolates its own training frames, so its in-sample
             residual is not the residual it leaves on new motion; prediction uses the base fitted on all.
+            Inert with ``base: template``.
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -195,8 +196,6 @@ class ModelConfig:
                                 f"{self.residual_scale!r}")
         if self.base_crossfit < 0 or self.base_crossfit == 1:
             raise SkinfreeError(f"model.base_crossfit must be 0 (off) or at least 2 folds, got {self.base_crossfit}")
-        if self.base_crossfit and self.base != "ridge":
-            raise SkinfreeError("model.base_crossfit needs model.base=ridge")
         if self.decoder.skip_channels < 0 or self.decoder.skip_channels % self.decoder.groups:
             raise SkinfreeError("model.decoder.skip_channels must be 0 or a positive multiple of decoder.groups")
         if self.refine.num_blocks < 0:
@@ -219,7 +218,7 @@ def cpu_model_config() -> ModelConfig:
     return ModelConfig(
         encoder=EncoderConfig(timm_name="vit_tiny_patch16_224", patch_size=8, depth=4, trainable_blocks=-1),
         refine=RefineConfig(num_blocks=2, num_heads=3),
-        decoder=DecoderConfig(channels=128),
+        decoder=DecoderConfig(channels=128, skip_channels=32),
         base="ridge",
         base_anchor=True,
         base_kernel=10.0,
@@ -229,4 +228,6 @@ def cpu_model_config() -> ModelConfig:
         base_anchor_gain_loose_only=True,
         base_components=128,
         base_garment_bones=True,
+        residual_scale="auto",
+        base_crossfit=5,
     )

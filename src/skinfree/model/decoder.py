@@ -48,7 +48,7 @@ class Decoder(nn.Module):
     ``cfg.skip_channels`` the last stage also sees full-resolution features of ``pixels`` (N, skip_in, H, W).
     """
 
-    def __init__(self, dim: int, grid: int, stride: int, cfg: DecoderConfig, skip_in: int = 9) -> None:
+    def __init__(self, dim: int, grid: int, stride: int, cfg: DecoderConfig, skip_in: int = 15) -> None:
         super().__init__()
         self.grid = grid
         self.stride = stride

@@ -45,11 +45,16 @@ class TransferNet(nn.Module):
             raise SkinfreeError(f"the decoder upsamples by powers of two; encoder stride {stride} is not one")
         self.refine = Refiner(dim, cfg.refine.num_blocks, cfg.refine.num_heads, cfg.refine.mlp_ratio,
                               cfg.refine.body_attention, grid if cfg.refine.cross_pos else 0)
-        self.decoder = Decoder(dim, grid, stride, cfg.decoder)
+        # the pixel path sees template, body and base, and the body's and base's offsets from the template in
+        # units of their training RMS: raw, a frame's offsets are a few per cent of the image's values and the
+        # network learns little beyond the mean residual
+        self.decoder = Decoder(dim, grid, stride, cfg.decoder, skip_in=15)
         self.ridge: RidgeBase | None = RidgeBase.from_config(cfg) if cfg.base == "ridge" else None
         # "auto" is set from the training residual before training (train.trainer); saved with the weights
         scale = 1.0 if cfg.residual_scale == "auto" else float(cfg.residual_scale)
         self.register_buffer("residual_scale", torch.tensor(scale))
+        # RMS of body - template and base - template over the training garment pixels (set by train.trainer)
+        self.register_buffer("offset_scale", torch.ones(2))
 
     def check_images(self, x: torch.Tensor, name: str) -> None:
         """Raise :class:`SkinfreeError` unless ``x`` is (N, 3, S, S) with S the network's image size."""
@@ -97,8 +102,14 @@ class TransferNet(nn.Module):
         b = self.encode_body(body)
         g = self.refine(garment_tokens, b)
         base = template if base is None else base
-        pixels = torch.cat([template, body, base], 1) if self.decoder.skip is not None else None
+        pixels = self.pixel_inputs(template, body, base) if self.decoder.skip is not None else None
         return base + self.residual_scale * self.decoder(g, pixels)
+
+    def pixel_inputs(self, template: torch.Tensor, body: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+        """The decoder's pixel path input (N, 15, H, W): the three (N, 3, H, W) images and the body's and base's
+        offsets from the template divided by :attr:`offset_scale`."""
+        s = self.offset_scale
+        return torch.cat([template, body, base, (body - template) / s[0], (base - template) / s[1]], 1)
 
     def num_parameters(self, trainable_only: bool = False) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)

@@ -37,7 +37,7 @@ def run_demo(
     *,
     preset: str = "demo",
     train_minutes: float = 3.5,
-    iterations: int = 1200,
+    iterations: int = 250,
     jobs: int = 2,
     progress: bool = True,
 ) -> dict:

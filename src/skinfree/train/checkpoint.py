@@ -161,6 +161,8 @@ def load_weights_into(net: nn.Module, tensors: dict[str, torch.Tensor], where: A
     own = net.state_dict()
     if "residual_scale" in own and "residual_scale" not in tensors:  # saved before the scale existed: 1
         tensors = {**tensors, "residual_scale": torch.ones_like(own["residual_scale"])}
+    if "offset_scale" in own and "offset_scale" not in tensors:  # saved before the pixel path's offsets: unused
+        tensors = {**tensors, "offset_scale": torch.ones_like(own["offset_scale"])}
     missing = [k for k in own if k not in tensors]
     unexpected = [k for k in tensors if k not in own]
     bad = [k for k in tensors if k in own and tuple(tensors[k].shape) != tuple(own[k].shape)]

@@ -173,6 +173,7 @@ INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model
                                                "model.base_kernel_width": ("model.base_kernel", 0.0),
                                                "model.base_kernel_rank": ("model.base_kernel", 0.0),
                                                "model.base_history": ("model.base_kernel", 0.0),
+                                               "model.base_crossfit": ("model.base", "template"),
                                                "model.base_garment_bones": ("model.base", "template")}
 # (base_history also does nothing under base: template, which refuses a kernel anyway)
 

@@ -155,14 +155,15 @@ def evaluate_network(net: TransferNet, ds: Dataset, modality: str, batch_size: i
 
     Returns:
         ``mae``: mean |prediction - target| per valid (silhouette) pixel and channel, in image units
-        ([0, 1]); ``baseline_mae``: the same for the template image itself; ``loss``: the mean
+        ([0, 1]); ``baseline_mae``: the same for the template image itself; ``base_mae``: for the network's
+        ridge base alone (the template where it has none), what the network must beat; ``loss``: the mean
         training objective (:func:`masked_l1`); ``frames``: how many frames were evaluated.
     """
     dist = dist or DistInfo(device=torch.device(device))
     was_training = net.training
     net.eval()
     keys = modality_keys(modality)
-    err = base = cnt = loss = 0.0
+    err = base = ridge = cnt = loss = 0.0
     n = 0
     idx = list(range(dist.rank, len(ds), dist.world))  # type: ignore[arg-type]
     for s in range(0, len(idx), batch_size):
@@ -172,15 +173,18 @@ def evaluate_network(net: TransferNet, ds: Dataset, modality: str, batch_size: i
                              history=_history(batch, modality, dist.device)).float()
         e, c = masked_mae_sums(pred, tgt, mask)
         b, _ = masked_mae_sums(tmpl, tgt, mask)
-        err, base, cnt = err + e, base + b, cnt + c
+        r = (masked_mae_sums(net.ridge(batch["template"], body, _history(batch, modality, dist.device)).float(),
+                             tgt, mask)[0] if net.ridge is not None else b)
+        err, base, ridge, cnt = err + e, base + b, ridge + r, cnt + c
         loss += float(masked_l1(pred, tgt, mask).sum())
         n += tmpl.shape[0]
-    err, base, cnt, loss, n = _all_sum(dist, [err, base, cnt, loss, float(n)])
+    err, base, ridge, cnt, loss, n = _all_sum(dist, [err, base, ridge, cnt, loss, float(n)])
     net.train(was_training)
     if n == 0:
-        return {"mae": float("nan"), "baseline_mae": float("nan"), "loss": float("nan"), "frames": 0}
-    return {"mae": err / max(cnt, 1e-12), "baseline_mae": base / max(cnt, 1e-12), "loss": loss / n,
-            "frames": int(n)}
+        return {"mae": float("nan"), "baseline_mae": float("nan"), "base_mae": float("nan"), "loss": float("nan"),
+                "frames": 0}
+    return {"mae": err / max(cnt, 1e-12), "baseline_mae": base / max(cnt, 1e-12),
+            "base_mae": ridge / max(cnt, 1e-12), "loss": loss / n, "frames": int(n)}
 
 
 class _WithBase(Dataset):
@@ -319,12 +323,14 @@ def crossfit_bases(cfg: TrainConfig, ds: Dataset, modality: str) -> torch.Tensor
     out = torch.zeros(len(items), *items[0][f"target_{modality}"].shape)
     for g, idx in _garment_groups(items).items():
         folds = crossfit_folds([str(items[i]["clip_id"]) for i in idx], cfg.model.base_crossfit)
-        if folds.max() == 0:
-            raise SkinfreeError(f"model.base_crossfit needs at least 2 training clips of {g}; set it to 0")
+        if folds.max() == 0:  # one clip: nothing to hold out
+            log.warning("%s: one training clip of %s, so its network trains over the base fitted on that clip "
+                        "(model.base_crossfit needs two or more)", modality, g)
         for f in range(int(folds.max()) + 1):
             held = [i for i, k in zip(idx, folds) if k == f]
+            fit_on = [i for i, k in zip(idx, folds) if k != f] or held
             ridge = RidgeBase.from_config(cfg.model).for_modality(modality)
-            _fit_group(ridge, ds, items, [i for i, k in zip(idx, folds) if k != f], g, modality, loose.get(g, False))
+            _fit_group(ridge, ds, items, fit_on, g, modality, loose.get(g, False))
             body = torch.stack([items[i][f"body_{modality}"] for i in held]).float()
             hist = torch.stack([items[i][hkey] for i in held]).float() if ridge.uses_history() else None
             out[held] = ridge([g] * len(held), body, hist)
@@ -350,6 +356,28 @@ def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tens
         sq += float(((tgt - base) * mask).pow(2).sum())
         cnt += float(mask.expand_as(tgt).sum())
     return (sq / max(cnt, 1e-12)) ** 0.5
+
+
+def offset_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> torch.Tensor:
+    """(2,) RMS of body - template and base - template over the garment pixels of every item of ``ds`` (image
+    units; the base as in :func:`residual_rms`): the pixel path's ``offset_scale``."""
+    keys = modality_keys(modality)
+    dev = next(net.parameters()).device
+    sq = torch.zeros(2, dtype=torch.float64)
+    cnt = 0.0
+    for s in range(0, len(ds), 32):  # type: ignore[arg-type]
+        batch = collate([ds[i] for i in range(s, min(s + 32, len(ds)))])  # type: ignore[arg-type]
+        tmpl, body, _, mask = _to(batch, keys, dev)
+        if bases is not None:
+            base = bases[s:s + tmpl.shape[0]].to(dev)
+        elif net.ridge is not None:
+            base = net.ridge(batch["template"], body, _history(batch, modality, dev))
+        else:
+            base = tmpl
+        for j, x in enumerate((body, base)):
+            sq[j] += float(((x - tmpl) * mask).pow(2).sum())
+        cnt += float(mask.expand_as(tmpl).sum())
+    return (sq / max(cnt, 1e-12)).sqrt().clamp_min(1e-6).float()
 
 
 def _build(cfg: TrainConfig, modality: str, ckdir: Path, device: torch.device, resuming: bool):
@@ -391,6 +419,8 @@ def _prepare_data(cfg: TrainConfig, net: TransferNet, modality: str, train_ds: D
         net.residual_scale.fill_(residual_rms(net, train_ds, modality, bases))
         if talk:
             log.info("%s: residual scale %.5f (RMS of the training residual)", modality, float(net.residual_scale))
+    if net.decoder.skip is not None and not resuming:
+        net.offset_scale.copy_(offset_rms(net, train_ds, modality, bases))
     return (train_ds if bases is None else _WithBase(train_ds, bases)), val_ds
 
 
@@ -432,8 +462,10 @@ class _Loop:
             w.add_scalar("val/masked_l1", res["mae"], step)  # type: ignore[attr-defined]
             w.add_scalar("val/copy_template_masked_l1", res["baseline_mae"], step)  # type: ignore[attr-defined]
             w.add_scalar("val/loss", res["loss"], step)  # type: ignore[attr-defined]
-            log.info("%s: step %d: held-out masked L1 %.5f (copy-template baseline %.5f, ratio %.3f)", self.modality,
-                     step, res["mae"], res["baseline_mae"], res["mae"] / max(res["baseline_mae"], 1e-12))
+            w.add_scalar("val/base_masked_l1", res["base_mae"], step)  # type: ignore[attr-defined]
+            log.info("%s: step %d: held-out masked L1 %.5f (its base alone %.5f, ratio %.3f; copying the template "
+                     "%.5f)", self.modality, step, res["mae"], res["base_mae"], res["mae"] / max(res["base_mae"], 1e-12),
+                     res["baseline_mae"])
 
     def log_train(self, step: int, lr: float, avg: float, rate: float, bar) -> None:
         if self.writer is not None:
