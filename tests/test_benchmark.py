@@ -37,10 +37,14 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
     assert json.loads((run / "pos" / "state.json").read_text())["step"] == 3
     assert (out / "models" / "tshirt" / "lbs" / "baseline.json").exists()
     res = json.loads((out / "results.json").read_text())  # the docs/results/benchmark.json format
-    assert {"ours", "lbs", "mlp3d", "ours[init]", "ours[full]"} <= set(res["methods"])
+    assert {"ours", "lbs", "mlp3d", "ours[init]", "ours[full]", "base_only"} <= set(res["methods"])
+    assert "base only (no network)" in md
+    assert "validation" not in res  # the tiny preset simulates no validation clip
     assert res["methods"]["lbs"]["tshirt"]["rmse_mm"] == m["LBS + displacement"]["rmse_mm"]
     assert res["methods"]["ours"]["tshirt"]["train_minutes"] > 0
-    assert set(res["methods"]["ours"]["tshirt"]) == {"rmse_mm", "hausdorff_mm", "sted", "inside_pct", "train_minutes"}
+    assert set(res["methods"]["ours"]["tshirt"]) == {"rmse_mm", "hausdorff_mm", "sted", "inside_pct", "normal_err_deg",
+                                                     "wrinkle_ratio", "train_minutes"}
+    assert 0 <= res["methods"]["base_only"]["tshirt"]["normal_err_deg"] < 90
 
     cid = "tshirt__s0__armraise_01"
     stamp = {lab: prediction_path(out / "report", lab, cid).stat().st_mtime_ns for lab in labels}
@@ -131,3 +135,19 @@ def test_prediction_fingerprint_follows_model_and_fusion_settings(tmp_path, monk
     assert fingerprint(folder) == full
     (folder / "pos" / "state.json").write_text('{"step": 4}')
     assert fingerprint(folder) != full  # a retrained model
+
+
+def test_results_carry_the_validation_rows_and_the_bases_alone(tmp_path):
+    from skinfree.eval.methods import BASE_ONLY_LABEL, Method, base_only_method
+    from skinfree.pipeline.benchmark import METHODS, write_results
+
+    row = {"rmse_mm": 10.0, "hausdorff_mm": 30.0, "sted": 0.05, "inside_pct": 0.1, "normal_err_deg": 7.5,
+           "wrinkle_ratio": 0.9}
+    ours = Method(METHODS["ours"].label, "ours", tmp_path, "ours")
+    test = {"tshirt": {ours.label: row, BASE_ONLY_LABEL: {**row, "rmse_mm": 11.0}}}
+    val = {"tshirt": {ours.label: {**row, "rmse_mm": 9.0}, BASE_ONLY_LABEL: {**row, "rmse_mm": 9.5}}}
+    doc = write_results(tmp_path / "r.json", test, [METHODS["ours"]], {}, [ours, base_only_method(ours)], val)
+    assert doc["methods"]["base_only"]["tshirt"]["rmse_mm"] == 11.0
+    assert doc["validation"]["ours"]["tshirt"]["rmse_mm"] == 9.0
+    assert doc["validation"]["base_only"]["tshirt"]["normal_err_deg"] == 7.5
+    assert json.loads((tmp_path / "r.json").read_text()) == doc

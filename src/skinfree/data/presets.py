@@ -89,14 +89,16 @@ def _preset(name: str) -> Preset:
             "demo",
             [GarmentSpec("tshirt", "tshirt", {"edge": 0.02})],
             {"s0": AVERAGE},
-            _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0]),
+            # two seeds per kind: with one (6 clips) the position network over-fits after 250 steps and adds 7 %
+            # to its base's validation RMSE, with two 4 % to a base 7 % better (11.41 mm against 11.92)
+            _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0, 1]),
             [_window("131_01_walk", 4.6, 40), "dance_05"],
             num_frames=40,
             # another person's walk and another dance seed, as the test clips are a walk and a dance
             val_motions=[_window("humanoid3d_walk", 1.0, 40), "dance_03"],
             settle_frames=15,
             drape_s=1.0,
-            description="one loose t-shirt, 6 training clips, 2 validation clips (a DeepMimic walk, a dance), "
+            description="one loose t-shirt, 12 training clips, 2 validation clips (a DeepMimic walk, a dance), "
             "a held-out CMU walk and dance (minutes on 2 cores)",
         )
     if name == "benchmark":
@@ -108,7 +110,7 @@ def _preset(name: str) -> Preset:
             # 6 procedural kinds x 2 seeds + 12 gaits + 2 windows of CMU 01_01 + 5 DeepMimic clips = 31 training
             # clips per garment; gait is the one kind that spreads and turns the hips, as real walking does; the
             # held-out mocap error fell from 3 to 12 gait seeds and is flat from 12 to 17; DeepMimic's clips are
-            # real walking, running, jumping and dancing of other people than the test's CMU subject 131
+            # real walking, running, jumping and dancing (whose subjects are not recorded)
             _motions(("walk", "run", "armraise", "squat", "twist", "dance"), [0, 1]) + _motions(("gait",), range(12))
             + [_window("01_01_jumps", 4.0, n), _window("01_01_jumps", 10.5, n)]  # crouches and jumps
             + [_window(f"humanoid3d_{c}", 0.0, n) for c in ("walk", "run", "jump", "dance_a", "dance_b")],

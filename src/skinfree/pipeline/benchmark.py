@@ -245,7 +245,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     """
     from skinfree.data.dataset import GarmentDataset
     from skinfree.eval.evaluate import summarize
-    from skinfree.eval.methods import fusion_ablation_methods
+    from skinfree.eval.methods import base_only_method, fusion_ablation_methods
     from skinfree.pipeline.evaluate import evaluate_and_report
     from skinfree.threads import default_threads, set_threads
 
@@ -275,7 +275,10 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     # 3. predictions (cached; stale ones of a retrained model are dropped first)
     report = out / "report"
     eval_methods = _eval_methods(methods, garments, folders, cfg)
-    all_methods = eval_methods + (fusion_ablation_methods(eval_methods[0]) if cfg.fusion_ablation else [])
+    ours = eval_methods[0] if eval_methods and eval_methods[0].kind == "ours" else None
+    if ours is not None:  # what the networks add: our bases alone
+        eval_methods.append(base_only_method(ours))
+    all_methods = eval_methods + (fusion_ablation_methods(ours) if cfg.fusion_ablation and ours else [])
     test = {g: ds.clip_ids(split="test", template=g) for g in garments}
     runner.run(_prediction_units(all_methods, test, data, report), "predicting", _predict_unit)
 
@@ -284,10 +287,15 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     set_threads(threads)
     res, _ = evaluate_and_report(eval_methods, data, report, fusion_ablation=cfg.fusion_ablation, images=cfg.images,
                                  progress=progress, templates=list(garments))
+    validation = None
+    if all(ds.clip_ids(split="val", template=g) for g in garments):  # the same rows on the validation clips
+        res_val, _ = evaluate_and_report(eval_methods, data, out / "report_val", images=False, progress=progress,
+                                         templates=list(garments), split="val")
+        validation = summarize(res_val, eval_methods)
     seconds["evaluate"] = time.perf_counter() - t0
     metrics = summarize(res, all_methods)
     summary = _save_summary(out, cfg, seconds, metrics, total=time.perf_counter() - t_start)
-    write_results(out / "results.json", metrics, methods, seconds, all_methods)
+    write_results(out / "results.json", metrics, methods, seconds, all_methods, validation)
     return summary
 
 
@@ -416,10 +424,12 @@ def _prediction_units(all_methods: list, test: dict[str, list[str]], data: Path,
 
 
 def write_results(path: Path, metrics: dict, methods: list[BenchMethod], seconds: dict,
-                  all_methods: list | None = None) -> dict:
+                  all_methods: list | None = None, validation: dict | None = None) -> dict:
     """The benchmark's figures in machine-readable form (copied to ``docs/results/benchmark.json``):
     ``{"command", "commit", "methods": {NAME: {GARMENT: {rmse_mm, hausdorff_mm, sted, inside_pct,
-    train_minutes}}}}`` with NAME the ``--methods`` names; fusion-ablation rows are ``ours[PRESET]``."""
+    normal_err_deg, wrinkle_ratio, train_minutes}}}}`` with NAME the ``--methods`` names; fusion-ablation rows are
+    ``ours[PRESET]``, our bases alone ``base_only``; ``validation`` (the same form, the validation clips'
+    metrics) under ``"validation"``."""
     import subprocess
     import sys
 
@@ -427,22 +437,29 @@ def write_results(path: Path, metrics: dict, methods: list[BenchMethod], seconds
     for m in all_methods or []:
         if m.role.startswith("fusion:"):
             names[m.label] = f"ours[{m.role.split(':', 1)[1]}]"
-    table: dict = {}
-    for g, by_label in metrics.items():
-        for label, d in by_label.items():
-            name = names.get(label, label)
-            row = {k: d[k] for k in ("rmse_mm", "hausdorff_mm", "sted", "inside_pct")}
-            base = name.split("[", 1)[0]
-            secs = seconds.get(f"train {g} {base}")
-            row["train_minutes"] = None if secs is None else round(secs / 60, 2)
-            table.setdefault(name, {})[g] = row
+        elif m.base_only:
+            names[m.label] = "base_only"
+
+    def table(by_garment: dict) -> dict:
+        t: dict = {}
+        for g, by_label in by_garment.items():
+            for label, d in by_label.items():
+                name = names.get(label, label)
+                row = {k: d[k] for k in ("rmse_mm", "hausdorff_mm", "sted", "inside_pct", "normal_err_deg",
+                                         "wrinkle_ratio") if k in d}
+                secs = seconds.get(f"train {g} {name.split('[', 1)[0]}")
+                row["train_minutes"] = None if secs is None else round(secs / 60, 2)
+                t.setdefault(name, {})[g] = row
+        return t
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
         commit = None
     doc = {"command": "skinfree " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("skinfree") else None,
-           "commit": commit, "methods": table}
+           "commit": commit, "methods": table(metrics)}
+    if validation is not None:
+        doc["validation"] = table(validation)
     atomic_write_json(path, doc)
     return doc
 
