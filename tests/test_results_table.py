@@ -85,3 +85,20 @@ def test_generated_tables_of_the_readme_and_results_page_match_their_json():
             found.setdefault(doc, []).append(name)
     assert "benchmark" in found.get("README.md", []), "the README's benchmark table has no generated region"
     assert {"benchmark", "demo", "speed", "realism"} <= set(found.get("docs/results.md", []))
+
+
+def test_the_demo_table_averages_clips_and_bolds_the_best_of_each_group():
+    from demo_table import rows_of
+
+    fig = {"rmse_mm": 10.0, "hausdorff_mm": 30.0, "sted": 0.05, "inside_pct": 0.0, "normal_err_deg": 7.0,
+           "wrinkle_ratio": 0.9}
+    metrics = {"methods": [{"label": "ours"}, {"label": "LBS"}], "clips": {
+        "tshirt__s0__walk": {"ours": fig, "LBS": {**fig, "rmse_mm": 20.0, "wrinkle_ratio": 1.05}},
+        "tshirt__s0__dance": {"ours": {**fig, "rmse_mm": 6.0}, "LBS": {**fig, "rmse_mm": 5.0}}}}
+    rows = rows_of(metrics, "test", per_clip=True)
+    assert [(r["clips"], r["method"]) for r in rows] == [("all", "ours"), ("all", "LBS"), ("walk", "ours"),
+                                                          ("walk", "LBS"), ("dance", "ours"), ("dance", "LBS")]
+    assert rows[0]["rmse_mm"] == 8.0 and rows[1]["rmse_mm"] == 12.5
+    assert "rmse_mm" in rows[0]["bold"] and "rmse_mm" in rows[5]["bold"] and "rmse_mm" not in rows[4].get("bold", [])
+    assert "wrinkle_ratio" in rows[3]["bold"]  # 1.05 is closer to 1 than 0.9
+    assert len(rows_of(metrics, "validation", per_clip=False)) == 2

@@ -338,12 +338,11 @@ def crossfit_bases(cfg: TrainConfig, ds: Dataset, modality: str) -> torch.Tensor
 
 
 @torch.no_grad()
-def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> float:
-    """RMS of target - base over the garment pixels of every item of ``ds`` (image units): the base is
-    ``bases`` (N, V, 3, H, W), else the network's ridge or its template image."""
+def _with_bases(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None):
+    """(template, body, target, mask, base) batches of ``ds``: the base is ``bases`` (N, V, 3, H, W), else the
+    network's ridge or its template image."""
     keys = modality_keys(modality)
     dev = next(net.parameters()).device
-    sq = cnt = 0.0
     for s in range(0, len(ds), 32):  # type: ignore[arg-type]
         batch = collate([ds[i] for i in range(s, min(s + 32, len(ds)))])  # type: ignore[arg-type]
         tmpl, body, tgt, mask = _to(batch, keys, dev)
@@ -353,6 +352,14 @@ def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tens
             base = net.ridge(batch["template"], body, _history(batch, modality, dev))
         else:
             base = tmpl
+        yield tmpl, body, tgt, mask, base
+
+
+def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> float:
+    """RMS of target - base over the garment pixels of every item of ``ds`` (image units; the base as in
+    :func:`_with_bases`)."""
+    sq = cnt = 0.0
+    for tmpl, _, tgt, mask, base in _with_bases(net, ds, modality, bases):
         sq += float(((tgt - base) * mask).pow(2).sum())
         cnt += float(mask.expand_as(tgt).sum())
     return (sq / max(cnt, 1e-12)) ** 0.5
@@ -360,20 +367,10 @@ def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tens
 
 def offset_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> torch.Tensor:
     """(2,) RMS of body - template and base - template over the garment pixels of every item of ``ds`` (image
-    units; the base as in :func:`residual_rms`): the pixel path's ``offset_scale``."""
-    keys = modality_keys(modality)
-    dev = next(net.parameters()).device
+    units; the base as in :func:`_with_bases`): the pixel path's ``offset_scale``, floored at 1e-6."""
     sq = torch.zeros(2, dtype=torch.float64)
     cnt = 0.0
-    for s in range(0, len(ds), 32):  # type: ignore[arg-type]
-        batch = collate([ds[i] for i in range(s, min(s + 32, len(ds)))])  # type: ignore[arg-type]
-        tmpl, body, _, mask = _to(batch, keys, dev)
-        if bases is not None:
-            base = bases[s:s + tmpl.shape[0]].to(dev)
-        elif net.ridge is not None:
-            base = net.ridge(batch["template"], body, _history(batch, modality, dev))
-        else:
-            base = tmpl
+    for tmpl, body, _, mask, base in _with_bases(net, ds, modality, bases):
         for j, x in enumerate((body, base)):
             sq[j] += float(((x - tmpl) * mask).pow(2).sum())
         cnt += float(mask.expand_as(tmpl).sum())
