@@ -17,7 +17,7 @@ known ones first, in the order of :data:`METRICS`; unknown ones by their key), `
 default: every method the file holds, known ones in the order of :data:`METHOD_ORDER`, then the others),
 ``layout=`` ``wide`` (one table, a column per metric and garment) or ``per-metric`` (one table per metric, a column
 per garment; the default), ``sections=`` (``test``, ``validation``: which splits of the file; default: those it
-holds). Three shapes of file are laid out:
+holds); for table documents ``rows=KEY:VALUE,...`` (only the rows whose KEY is one of those VALUEs). Three shapes of file are laid out:
 
 - a benchmark document (``skinfree benchmark``'s ``results.json``, ``docs/results/benchmark.json``): ``methods``
   → method → garment → metric → value, optionally ``validation`` in the same shape (or ``validation.methods``);
@@ -185,11 +185,18 @@ def method_tables(methods: dict, opts: dict) -> str:
     return "\n\n".join(table(methods, m, names, titles=True) for m in metrics)
 
 
-def row_table(doc: dict) -> str:
-    """A table document: ``columns`` [[key, title, digits]...] and ``rows`` [{key: value, "bold": [keys]}]."""
+def row_table(doc: dict, where: list[str] | None = None) -> str:
+    """A table document: ``columns`` [[key, title, digits]...] and ``rows`` [{key: value, "bold": [keys]}];
+    ``where`` (``["KEY:VALUE", ...]``) keeps the rows whose KEY is one of the VALUEs."""
+    keep: dict[str, set] = {}
+    for w in where or []:
+        k, _, v = w.partition(":")
+        keep.setdefault(k, set()).add(v)
     cols = [(c[0], c[1], c[2] if len(c) > 2 else 2) for c in doc["columns"]]
     lines = ["| " + " | ".join(t for _, t, _ in cols) + " |", "|" + "---|" * len(cols)]
     for r in doc["rows"]:
+        if any(str(r.get(k)) not in vals for k, vals in keep.items()):
+            continue
         bold = set(r.get("bold", ()))
         cells = [f"**{_fmt(r.get(k), d)}**" if k in bold else _fmt(r.get(k), d) for k, _, d in cols]
         lines.append("| " + " | ".join(cells) + " |")
@@ -200,7 +207,7 @@ def render(doc: dict, opts: dict | None = None) -> str:
     """The markdown of one results document, laid out by its shape (see the module docstring)."""
     opts = opts or {}
     if "columns" in doc and "rows" in doc:
-        return row_table(doc)
+        return row_table(doc, opts.get("rows"))
     if "runs" in doc and "methods" not in doc:
         parts = []
         for run in doc["runs"]:
@@ -221,8 +228,8 @@ def parse_opts(text: str) -> dict:
     out: dict = {}
     for tok in text.split():
         key, sep, val = tok.partition("=")
-        if not sep or key not in ("metrics", "methods", "layout", "sections"):
-            raise ValueError(f"unknown results option {tok!r} (metrics=, methods=, layout=, sections=)")
+        if not sep or key not in ("metrics", "methods", "layout", "sections", "rows"):
+            raise ValueError(f"unknown results option {tok!r} (metrics=, methods=, layout=, sections=, rows=)")
         out[key] = val if key == "layout" else [v for v in val.split(",") if v]
     return out
 

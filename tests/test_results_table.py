@@ -102,3 +102,13 @@ def test_the_demo_table_averages_clips_and_bolds_the_best_of_each_group():
     assert "rmse_mm" in rows[0]["bold"] and "rmse_mm" in rows[5]["bold"] and "rmse_mm" not in rows[4].get("bold", [])
     assert "wrinkle_ratio" in rows[3]["bold"]  # 1.05 is closer to 1 than 0.9
     assert len(rows_of(metrics, "validation", per_clip=False)) == 2
+
+
+def test_a_table_document_keeps_the_rows_asked_for():
+    from results_table import render
+
+    doc = {"columns": [["split", "split"], ["rmse_mm", "RMSE", 2]],
+           "rows": [{"split": "validation", "rmse_mm": 1.0}, {"split": "test", "rmse_mm": 2.0}]}
+    assert "1.00" in render(doc) and "2.00" in render(doc)
+    only = render(doc, {"rows": ["split:test"]})
+    assert "2.00" in only and "1.00" not in only
