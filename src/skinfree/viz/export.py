@@ -164,17 +164,7 @@ def export_glb(
             nodes.append({"name": name, "mesh": len(meshes) - 1, "scale": [1.0, 1.0, 1.0] if i == 0 else [0.0] * 3})
             frame_nodes.append((len(nodes) - 1, i))
 
-    # Each frame node: hidden from 0, shown at i/fps, hidden again at (i+1)/fps; the last one stays shown
-    # until t/fps so that the animation lasts t frames.
-    samplers, channels = [], []
-    one, zero = [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]
-    for node, i in frame_nodes:
-        times = ([0.0] if i > 0 else []) + [i / seq.fps, (i + 1) / seq.fps]
-        values = ([zero] if i > 0 else []) + [one, one if i == t - 1 else zero]
-        inp = b.add(np.asarray(times, np.float32), "SCALAR", minmax=True)
-        out = b.add(np.asarray(values, np.float32), "VEC3")
-        samplers.append({"input": inp, "output": out, "interpolation": "STEP"})
-        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "scale"}})
+    samplers, channels = _frame_channels(b, frame_nodes, t, seq.fps)
     nodes.append({"name": "sequence", "rotation": _Z_UP_TO_Y_UP, "children": list(range(len(nodes)))})
 
     gltf = {
@@ -190,12 +180,31 @@ def export_glb(
         "bufferViews": b.views,
         "buffers": [{"byteLength": b.size}],
     }
+    return _write_glb(Path(path), gltf, b)
+
+
+def _frame_channels(b: "_GlbBuilder", frame_nodes: list[tuple[int, int]], t: int, fps: float):
+    """The ``play`` animation's samplers and channels: each frame node hidden from 0, shown at i/fps, hidden again
+    at (i+1)/fps; the last one stays shown until t/fps so that the animation lasts t frames."""
+    samplers, channels = [], []
+    one, zero = [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]
+    for node, i in frame_nodes:
+        times = ([0.0] if i > 0 else []) + [i / fps, (i + 1) / fps]
+        values = ([zero] if i > 0 else []) + [one, one if i == t - 1 else zero]
+        inp = b.add(np.asarray(times, np.float32), "SCALAR", minmax=True)
+        out = b.add(np.asarray(values, np.float32), "VEC3")
+        samplers.append({"input": inp, "output": out, "interpolation": "STEP"})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "scale"}})
+    return samplers, channels
+
+
+def _write_glb(path: Path, gltf: dict, b: "_GlbBuilder") -> Path:
+    """The GLB container: header, the JSON chunk (padded to 4 bytes) and the binary chunk, written atomically."""
     js = json.dumps(gltf, separators=(",", ":")).encode("utf-8")
     js += b" " * ((-len(js)) % 4)
     total = 12 + 8 + len(js) + 8 + b.size
     if total >= 2**32:
         raise SkinfreeError(f"the GLB would be {total / 2**30:.1f} GiB, over glTF's 4 GiB limit; export fewer frames")
-    path = Path(path)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(struct.pack("<4sII", b"glTF", 2, total))
