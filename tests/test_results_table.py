@@ -83,8 +83,10 @@ def test_generated_tables_of_the_readme_and_results_page_match_their_json():
         for name, opts, body in regions(text):
             assert body == region_body(region_text(name, opts)), f"{doc}: stale table {name!r} ({opts})"
             found.setdefault(doc, []).append(name)
-    assert "benchmark" in found.get("README.md", []), "the README's benchmark table has no generated region"
-    assert {"benchmark", "demo", "speed", "realism"} <= set(found.get("docs/results.md", []))
+    readme = set(found.get("README.md", []))
+    assert {"benchmark_tshirt", "learned_transfer", "demo", "speed", "realism"} <= readme, readme
+    assert {"benchmark", "benchmark_tshirt", "learned_transfer", "demo", "speed", "realism"} <= set(
+        found.get("docs/results.md", []))
 
 
 def test_the_demo_table_averages_clips_and_bolds_the_best_of_each_group():

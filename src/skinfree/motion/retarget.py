@@ -300,6 +300,7 @@ def retarget(
     poses, trans, g, x = _pose_clip(rig, rest, rot, tr, n_ramp, geometry)
     warnings += rest.warnings + flip_warnings(rig, g, fps, t0 - n_ramp / fps)
     clearance = None
+    retargeted = poses.copy()  # the error report measures the retargeting, not the clearance's deliberate turn
     if arm_clearance > 0:
         from skinfree.motion.clearance import clear_arms  # poses the body: torch only when a clip is made
 
@@ -309,15 +310,16 @@ def retarget(
         poses[0] = 0.0  # exactly the rest pose (not a 1e-17 rotation)
         trans[0] = 0.0
     clip = MotionClip(name or src.name, poses, trans, float(fps), list(anny.names))
-    return clip, _report(rig, rest, body, clip, n_ramp, g, x, geometry[0], joint_map, unmapped, warnings,
-                         clearance, rest_frame, notes)
+    return clip, _report(rig, rest, body, clip, retargeted, n_ramp, g, x, geometry[0], joint_map, unmapped,
+                         warnings, clearance, rest_frame, notes)
 
 
-def _report(rig: MappedRig, rest: RestOffsets, body, clip: MotionClip, n_ramp: int, g: np.ndarray,
-            x: np.ndarray, scale: float, jm: JointMap, unmapped: list[str], warnings: list[str], clearance,
-            rest_frame: int | None, notes: list[str]) -> RetargetReport:
-    """Measure the window's frames (source FK ``g``, ``x`` of the whole clip) against anny's posed bones."""
-    heads, rots = posed_bones(body, clip.poses[n_ramp:], clip.root_translation[n_ramp:], rig.anny)
+def _report(rig: MappedRig, rest: RestOffsets, body, clip: MotionClip, retargeted: np.ndarray, n_ramp: int,
+            g: np.ndarray, x: np.ndarray, scale: float, jm: JointMap, unmapped: list[str], warnings: list[str],
+            clearance, rest_frame: int | None, notes: list[str]) -> RetargetReport:
+    """Measure the window's frames (source FK ``g``, ``x`` of the whole clip) against anny's bones posed by
+    ``retargeted`` (T, J, 3), the poses before the arm clearance (which the report gives apart)."""
+    heads, rots = posed_bones(body, retargeted[n_ramp:], clip.root_translation[n_ramp:], rig.anny)
     per, raw, samples, raw_samples = measure_directions(rig, rest, x[n_ramp:], heads)
     twist, twist_samples = measure_twist(rig, rest, g[n_ramp:], heads, rots)
     allang, allraw = np.concatenate(samples), np.concatenate(raw_samples)
