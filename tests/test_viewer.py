@@ -93,13 +93,15 @@ def _grab(driver) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(driver.get_screenshot_as_png())).convert("RGB"))
 
 
-def _settled(driver, timeout: float = 30.0) -> np.ndarray:
-    """A screenshot once two in a row are the same (the meshes and their shadows have all arrived)."""
-    last, end = _grab(driver), time.monotonic() + timeout
+def _settled(driver, timeout: float = 30.0, still: int = 4) -> np.ndarray:
+    """A screenshot once ``still`` in a row, half a second apart, are the same (the meshes and their shadows have
+    all arrived: software WebGL can hold one frame for a second and then refine the shading)."""
+    last, same, end = _grab(driver), 1, time.monotonic() + timeout
     while time.monotonic() < end:
         time.sleep(0.5)
         img = _grab(driver)
-        if not _changes(img, last).any():
+        same = same + 1 if not _changes(img, last).any() else 1
+        if same >= still:
             return img
         last = img
     return last
