@@ -138,8 +138,12 @@ def _drawn_at(driver, handles: list, timeout: float = 60.0) -> np.ndarray:
     finally:
         for h, v in zip(handles, was):
             h.visible = v
-    left = wait(before, lambda d: d.sum() <= 5).sum()
-    assert left <= 5, f"{left} pixels still differ after the hidden nodes were shown again"
+    left = wait(before, lambda d: d.sum() <= 5)
+    # software WebGL may shade a few scattered edge pixels differently once a node came back (434 of the
+    # screenshot's 788,400 here): those are left out of what vanished, and must stay under 0.1 %
+    assert left.sum() <= 0.001 * left.size, f"{left.sum()} pixels still differ after the hidden nodes were shown again"
+    gone = gone & ~left
+    assert gone.sum() > 20, "nothing vanished but the pixels that differ anyway"
     return gone.any(axis=0)
 
 
