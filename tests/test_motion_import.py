@@ -296,7 +296,7 @@ def test_amass_knee_bends_the_right_way(body, tmp_path):
     assert shin_l[1] > 0.8 * np.linalg.norm(shin_l)  # the foot swings back (+y: the body faces -y)
     assert shin_r[2] < -0.95 * np.linalg.norm(shin_r)  # the other leg stays straight
     # walking forward = towards -y, starting at the origin; the heading comes from the rest skeleton's hip line, and
-    # SMPL's hip joints differ by 2.5 mm in depth: about 1 degree, 1 cm sideways over the 0.5 m walked
+    # SMPL's hip joints lie 3 mm apart in depth over 138 mm: 1.25 degrees, 1.1 cm sideways over the 0.5 m walked
     assert clip.root_translation[-1, 1] < -0.4 and abs(clip.root_translation[-1, 0]) < 0.015
 
 
