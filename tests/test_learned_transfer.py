@@ -28,12 +28,16 @@ def tiny(*extra: str):
     return make_train_config(None, TINY + list(extra))
 
 
-def test_the_pixel_path_starts_at_the_base_and_changes_the_output_per_pixel():
+def _template_base_net(frames: int):
+    """A tiny template-base network with a pixel path, synthetic frames and their collated batch."""
     cfg = tiny("model.decoder.skip_channels=8", "model.base=template", "model.base_anchor=false",
                "model.base_kernel=0")
-    net = TransferNet(cfg.model, 16, load_pretrained=False)
-    ds = SyntheticFrames(4, 16)
-    b = collate([ds[i] for i in range(4)])
+    ds = SyntheticFrames(frames, 16)
+    return TransferNet(cfg.model, 16, load_pretrained=False), ds, collate([ds[i] for i in range(frames)])
+
+
+def test_the_pixel_path_starts_at_the_base_and_changes_the_output_per_pixel():
+    net, _, b = _template_base_net(4)
     out = predict_views(net, b["template_pos"], b["body_pos"])
     torch.testing.assert_close(out, b["template_pos"])  # zero-initialised output layer
     torch.nn.init.normal_(net.decoder.out.weight, std=0.1)
@@ -55,11 +59,7 @@ def test_the_pixel_path_starts_at_the_base_and_changes_the_output_per_pixel():
 
 
 def test_the_pixel_path_sees_the_offsets_from_the_template_in_units_of_their_rms():
-    cfg = tiny("model.decoder.skip_channels=8", "model.base=template", "model.base_anchor=false",
-               "model.base_kernel=0")
-    net = TransferNet(cfg.model, 16, load_pretrained=False)
-    ds = SyntheticFrames(8, 16)
-    b = collate([ds[i] for i in range(8)])
+    net, ds, b = _template_base_net(8)
     t, body = b["template_pos"][:, 0], b["body_pos"][:, 0]
     scale = offset_rms(net, ds, "pos", None)
     m = b["mask"][:, 0].expand_as(t) > 0.5

@@ -163,28 +163,28 @@ def evaluate_network(net: TransferNet, ds: Dataset, modality: str, batch_size: i
     was_training = net.training
     net.eval()
     keys = modality_keys(modality)
-    err = base = ridge = cnt = loss = 0.0
+    err = base = ridge_err = cnt = loss = 0.0
     n = 0
     idx = list(range(dist.rank, len(ds), dist.world))  # type: ignore[arg-type]
     for s in range(0, len(idx), batch_size):
         batch = collate([ds[i] for i in idx[s:s + batch_size]])
         tmpl, body, tgt, mask = _to(batch, keys, dist.device)
-        pred = predict_views(net, tmpl, body, names=batch.get("template"),
-                             history=_history(batch, modality, dist.device)).float()
+        ridge = (net.ridge(batch["template"], body, _history(batch, modality, dist.device))
+                 if net.ridge is not None else None)  # once: the prediction adds its residual to it
+        pred = predict_views(net, tmpl, body, names=batch.get("template"), base=ridge).float()
         e, c = masked_mae_sums(pred, tgt, mask)
         b, _ = masked_mae_sums(tmpl, tgt, mask)
-        r = (masked_mae_sums(net.ridge(batch["template"], body, _history(batch, modality, dist.device)).float(),
-                             tgt, mask)[0] if net.ridge is not None else b)
-        err, base, ridge, cnt = err + e, base + b, ridge + r, cnt + c
+        r = masked_mae_sums(ridge.float(), tgt, mask)[0] if ridge is not None else b
+        err, base, ridge_err, cnt = err + e, base + b, ridge_err + r, cnt + c
         loss += float(masked_l1(pred, tgt, mask).sum())
         n += tmpl.shape[0]
-    err, base, ridge, cnt, loss, n = _all_sum(dist, [err, base, ridge, cnt, loss, float(n)])
+    err, base, ridge_err, cnt, loss, n = _all_sum(dist, [err, base, ridge_err, cnt, loss, float(n)])
     net.train(was_training)
     if n == 0:
         return {"mae": float("nan"), "baseline_mae": float("nan"), "base_mae": float("nan"), "loss": float("nan"),
                 "frames": 0}
     return {"mae": err / max(cnt, 1e-12), "baseline_mae": base / max(cnt, 1e-12),
-            "base_mae": ridge / max(cnt, 1e-12), "loss": loss / n, "frames": int(n)}
+            "base_mae": ridge_err / max(cnt, 1e-12), "loss": loss / n, "frames": int(n)}
 
 
 class _WithBase(Dataset):
@@ -355,26 +355,30 @@ def _with_bases(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tenso
         yield tmpl, body, tgt, mask, base
 
 
+def training_scales(net: TransferNet, ds: Dataset, modality: str,
+                    bases: torch.Tensor | None) -> tuple[float, torch.Tensor]:
+    """One pass over ``ds`` (the base as in :func:`_with_bases`): the RMS of target - base (the residual scale)
+    and the (2,) RMS of body - template and base - template (the pixel path's ``offset_scale``, floored at 1e-6),
+    over the garment pixels, in image units."""
+    sq = torch.zeros(3, dtype=torch.float64)
+    cnt = 0.0
+    for tmpl, body, tgt, mask, base in _with_bases(net, ds, modality, bases):
+        for j, (x, ref) in enumerate(((tgt, base), (body, tmpl), (base, tmpl))):
+            sq[j] += float(((x - ref) * mask).pow(2).sum())
+        cnt += float(mask.expand_as(tmpl).sum())
+    rms = (sq / max(cnt, 1e-12)).sqrt()
+    return float(rms[0]), rms[1:].clamp_min(1e-6).float()
+
+
 def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> float:
-    """RMS of target - base over the garment pixels of every item of ``ds`` (image units; the base as in
-    :func:`_with_bases`)."""
-    sq = cnt = 0.0
-    for tmpl, _, tgt, mask, base in _with_bases(net, ds, modality, bases):
-        sq += float(((tgt - base) * mask).pow(2).sum())
-        cnt += float(mask.expand_as(tgt).sum())
-    return (sq / max(cnt, 1e-12)) ** 0.5
+    """RMS of target - base over the garment pixels of every item of ``ds`` (see :func:`training_scales`)."""
+    return training_scales(net, ds, modality, bases)[0]
 
 
 def offset_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> torch.Tensor:
-    """(2,) RMS of body - template and base - template over the garment pixels of every item of ``ds`` (image
-    units; the base as in :func:`_with_bases`): the pixel path's ``offset_scale``, floored at 1e-6."""
-    sq = torch.zeros(2, dtype=torch.float64)
-    cnt = 0.0
-    for tmpl, body, _, mask, base in _with_bases(net, ds, modality, bases):
-        for j, x in enumerate((body, base)):
-            sq[j] += float(((x - tmpl) * mask).pow(2).sum())
-        cnt += float(mask.expand_as(tmpl).sum())
-    return (sq / max(cnt, 1e-12)).sqrt().clamp_min(1e-6).float()
+    """(2,) RMS of body - template and base - template over the garment pixels of every item of ``ds``
+    (see :func:`training_scales`)."""
+    return training_scales(net, ds, modality, bases)[1]
 
 
 def _build(cfg: TrainConfig, modality: str, ckdir: Path, device: torch.device, resuming: bool):
@@ -412,12 +416,15 @@ def _prepare_data(cfg: TrainConfig, net: TransferNet, modality: str, train_ds: D
     if net.ridge is not None and not resuming:
         fit_ridge_base(net, train_ds, modality, not talk)
     bases = crossfit_bases(cfg, train_ds, modality) if net.ridge is not None and cfg.model.base_crossfit else None
-    if cfg.model.residual_scale == "auto" and not resuming:
-        net.residual_scale.fill_(residual_rms(net, train_ds, modality, bases))
-        if talk:
-            log.info("%s: residual scale %.5f (RMS of the training residual)", modality, float(net.residual_scale))
-    if net.decoder.skip is not None and not resuming:
-        net.offset_scale.copy_(offset_rms(net, train_ds, modality, bases))
+    auto = cfg.model.residual_scale == "auto"
+    if (auto or net.decoder.skip is not None) and not resuming:
+        residual, offsets = training_scales(net, train_ds, modality, bases)
+        if auto:
+            net.residual_scale.fill_(residual)
+            if talk:
+                log.info("%s: residual scale %.5f (RMS of the training residual)", modality, residual)
+        if net.decoder.skip is not None:
+            net.offset_scale.copy_(offsets)
     return (train_ds if bases is None else _WithBase(train_ds, bases)), val_ds
 
 
