@@ -80,6 +80,8 @@ METHOD_TITLES: dict[str, str] = {
     "lbs": "LBS + displacement",
     "it_lbs": "IT + LBS",
     "lbs_it": "LBS + IT",
+    "it_lbs_base": "IT + LBS, our base",
+    "lbs_it_base": "LBS + IT, our base",
     "mlp3d": "3D MLP",
     "gcn3d": "3D GCN",
     "auto_uv": "Auto-UV",

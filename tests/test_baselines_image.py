@@ -92,6 +92,28 @@ def test_lbs_it_inputs_are_the_skinned_template(tiny_dataset):
     assert item["template"] != ours["template"]  # one name per frame: no shared garment encoding
 
 
+def test_variants_on_our_base_take_our_networks_and_the_garment_name(tiny_dataset):
+    from skinfree.baselines.image_base import FrameItems
+    from skinfree.baselines.image_lbs import ITLBSOurBase, LBSITOurBase
+
+    cfg = ImageVariantConfig()
+    paper, ours = cfg.train_cfg(), cfg.train_cfg("ridge")
+    assert paper.model.base == "template" and paper.model.decoder.skip_channels == 0
+    assert ours.model.base == "ridge" and ours.model.base_anchor and ours.model.decoder.skip_channels > 0
+    assert not cfg.train_cfg("ridge", anchor=False).model.base_anchor
+    with pytest.raises(SkinfreeError, match="model.base=ridge only"):
+        ImageVariantConfig(train_overrides=["model.base=template", "model.base_anchor=false",
+                                            "model.base_kernel=0"]).train_cfg("ridge")
+    m = _ready(LBSITOurBase, tiny_dataset)
+    cid = tiny_dataset.clip_ids()[0]
+    items = FrameItems(m, [cid], lags=(3,))
+    item = items.frame(cid, 5)
+    assert item["template"] == "tshirt"  # one ridge base per garment
+    assert torch.equal(item["body_pos_history"][0], m.cache.body_pos(cid, 2))
+    assert items.templates == ["tshirt"] and items.garment_bone_weight("tshirt").shape[1] == 1
+    assert ITLBSOurBase.anchor is False and ITLBSOurBase.base == LBSITOurBase.base == "ridge"
+
+
 def test_uv_raster_reads_back_a_mesh(tiny_dataset):
     from skinfree.render.image_dataset import RenderCache
 
@@ -125,7 +147,7 @@ _TINY_TRAIN = ["iterations=2", "batch_size=2", f"render.image_size={RES}", "data
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["it_lbs", "lbs_it", "auto_uv"])
+@pytest.mark.parametrize("name", ["it_lbs", "lbs_it", "auto_uv", "it_lbs_base", "lbs_it_base"])
 def test_image_variant_trains_predicts_and_round_trips(name, tiny_dataset, tmp_path):
     cfg = {"train_overrides": _TINY_TRAIN, "init_steps": 2, "fusion_steps": 2, "predict_batch": 2}
     m = get_baseline(name)()

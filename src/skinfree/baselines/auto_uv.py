@@ -205,7 +205,7 @@ class AutoUVBaseline(ImageBaseline):
                 "target_pos": gpos[0], "target_nrm": gnrm[0], "mask": self.g_render.mask,
                 "body_mask": self.b_render.mask, "template": self.template.name, "clip_id": cid, "frame": k}
 
-    def _predict_frames(self, bo, shape: np.ndarray) -> np.ndarray:
+    def _predict_frames(self, bo, shape: np.ndarray, history: torch.Tensor | None = None) -> np.ndarray:
         body_bf = to_body_frame(bo.vertices, bo.root_transform)
         bpos, bnrm = self._body_images(body_bf, vertex_normals(body_bf, self.body.faces))
         tpos, tnrm = self._template_images()

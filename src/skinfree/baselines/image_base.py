@@ -44,6 +44,7 @@ from skinfree.render.encoding import PositionEncoding, decode_normals, encode_no
 from skinfree.render.image_dataset import ClipFrames, RenderCache
 from skinfree.train.checkpoint import has_checkpoint, load_run
 from skinfree.train.config import identity_dict, make_train_config
+from skinfree.train.data import history_key
 from skinfree.train.run import train_frames
 from skinfree.train.trainer import prepare_run
 
@@ -80,14 +81,18 @@ class ImageVariantConfig:
         extra = {k: getattr(self, k) for k in ("init_steps", "fusion_steps") if getattr(self, k) is not None}
         return FusionConfig.preset(self.fusion_preset, **extra)
 
-    def train_cfg(self):
-        # the paper's variants add their residual to the template; the ridge base is per garment name, and
-        # these baselines name their per-frame templates (IT + LBS) or have none of ours
-        cfg = make_train_config(self.train_config, ["model.base=template", "model.base_anchor=false",
-                                                    "model.base_kernel=0", "model.decoder.skip_channels=0",
-                                                    "model.residual_scale=1.0", *self.train_overrides])
-        if cfg.model.base != "template":
-            raise SkinfreeError(f"the image baselines take model.base=template only, got {cfg.model.base!r}")
+    def train_cfg(self, base: str = "template", anchor: bool = True):
+        """The networks' TrainConfig: ``base`` ``"template"`` (the paper's variants: the residual is added to
+        the template image, the paper's decoder) or ``"ridge"`` (our networks and base; ``anchor`` False where
+        the targets do not follow the posed body, as IT + LBS's canonical ones)."""
+        if base == "template":
+            forced = ["model.base=template", "model.base_anchor=false", "model.base_kernel=0",
+                      "model.decoder.skip_channels=0", "model.residual_scale=1.0"]
+        else:
+            forced = [] if anchor else ["model.base_anchor=false"]
+        cfg = make_train_config(self.train_config, [*forced, *self.train_overrides])
+        if cfg.model.base != base:
+            raise SkinfreeError(f"this baseline takes model.base={base} only, got {cfg.model.base!r}")
         return cfg
 
 
@@ -107,20 +112,39 @@ def render_pair(renderer, positions: torch.Tensor, normals: torch.Tensor | None,
 
 
 class FrameItems(ClipFrames):
-    """One frame-image dict per (clip, frame), made by a baseline's ``_item``."""
+    """One frame-image dict per (clip, frame), made by a baseline's ``_item``; with ``lags`` each item also
+    holds the earlier frames' body images, and the dataset answers what a ridge base asks of it (its garment,
+    the garment's bones), as :class:`~skinfree.render.image_dataset.FrameImageDataset` does."""
 
-    def __init__(self, owner: "ImageBaseline", clip_ids: list[str]) -> None:
-        self.owner = owner
+    def __init__(self, owner: "ImageBaseline", clip_ids: list[str], lags: tuple[int, ...] = ()) -> None:
+        self.owner, self.lags = owner, tuple(lags)
+        self.cache = owner.cache
         self.index = [(c, k) for c in clip_ids for k in range(owner._num_frames(c))]
 
+    @property
+    def templates(self) -> list[str]:
+        return [self.owner.template.name]
+
+    def garment_bone_weight(self, template: str) -> torch.Tensor:
+        """(V, 1, H, W) the garment's bone weight on the body raster of the first clip's shape."""
+        shape = self.owner._clips[self.index[0][0]].body_shape
+        return self.cache.garment_bone_weight(template, np.asarray(shape, np.float32))
+
     def frame(self, clip_id: str, k: int) -> dict:
-        return self.owner._item(clip_id, k)
+        item = self.owner._item(clip_id, k)
+        if self.lags:
+            item[history_key("pos")] = torch.stack([self.cache.body_pos(clip_id, max(0, k - lag))
+                                                    for lag in self.lags])
+        return item
 
 
 class ImageBaseline(TorchBaseline):
     """Base of the image-transfer variants: training through the shared trainer, fused prediction."""
 
     config_class = ImageVariantConfig
+    #: what the networks' residual is added to (see :meth:`ImageVariantConfig.train_cfg`)
+    base = "template"
+    anchor = True
 
     # -- hooks ----------------------------------------------------------------------------------
     def _prepare(self, dataset: GarmentDataset, template: str) -> None:
@@ -129,8 +153,9 @@ class ImageBaseline(TorchBaseline):
     def _item(self, cid: str, k: int) -> dict:
         raise NotImplementedError
 
-    def _predict_frames(self, bo, shape: np.ndarray) -> np.ndarray:
-        """(B, N, 3) world-frame vertices for a posed-body batch ``bo``."""
+    def _predict_frames(self, bo, shape: np.ndarray, history: torch.Tensor | None = None) -> np.ndarray:
+        """(B, N, 3) world-frame vertices for a posed-body batch ``bo`` (``history`` (B, L, V, 3, H, W): the body
+        position images :meth:`lags` frames before each, for a ridge base that looks back)."""
         raise NotImplementedError
 
     def _extra_buffers(self) -> dict[str, torch.Tensor]:
@@ -149,7 +174,7 @@ class ImageBaseline(TorchBaseline):
             out_dir: str | Path = "baseline_it", progress: bool = True) -> None:
         """Train f_p and f_n of this variant on the train split of ``template``; save to ``out_dir``."""
         cfg = resolve_config(ImageVariantConfig, config)
-        tcfg = cfg.train_cfg()
+        tcfg = cfg.train_cfg(self.base, self.anchor)
         out_dir = Path(out_dir)
         clips = prepare_clips(dataset, template, "train")
         val_ids = dataset.clip_ids(split=tcfg.data.val_split, template=template) if tcfg.data.val_split else []
@@ -171,11 +196,12 @@ class ImageBaseline(TorchBaseline):
         self._open_cache(dataset, tcfg.render.image_size, tcfg.render.fov_deg, tcfg.render.margin, None)
         self._prepare(dataset, template)
         self._clips = {c.clip_id: c for c in clips}
-        train_ds = FrameItems(self, [c.clip_id for c in clips])
+        lags = tuple(tcfg.model.history_lags())
+        train_ds = FrameItems(self, [c.clip_id for c in clips], lags)
         val_ds = None
         if val_ids:
             self._clips.update({c.clip_id: c for c in prepare_clips(dataset, template, tcfg.data.val_split)})
-            val_ds = FrameItems(self, val_ids)
+            val_ds = FrameItems(self, val_ids, lags)
         run = out_dir / RUN
         stamp = run / _RUN_DIGEST
         resume = stamp.exists() and stamp.read_text().strip() == digest and has_checkpoint(run / "pos")
@@ -233,16 +259,23 @@ class ImageBaseline(TorchBaseline):
     def raster(self):
         return self.cache.garment_raster(self.template.name)
 
+    def lags(self) -> tuple[int, ...]:
+        """How many frames back the position network's ridge base looks (none without one)."""
+        ridge = self.nets["pos"].ridge
+        return () if ridge is None or not ridge.has(self.template.name) else ridge.lags(self.template.name)
+
     @torch.no_grad()
-    def transfer(self, template_images: dict[str, torch.Tensor], body_images: dict[str, torch.Tensor]
-                 ) -> dict[str, torch.Tensor]:
-        """Decoded network outputs: ``pos`` (B, V, 3, H, W) metres, ``nrm`` unit normals."""
+    def transfer(self, template_images: dict[str, torch.Tensor], body_images: dict[str, torch.Tensor],
+                 history: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Decoded network outputs: ``pos`` (B, V, 3, H, W) metres, ``nrm`` unit normals (``history``: see
+        :meth:`_predict_frames`)."""
         out = {}
         for m in ("pos", "nrm"):
             t, b = template_images[m], body_images[m]
             if t.ndim == 4:
                 t = t.unsqueeze(0).expand(b.shape[0], *t.shape)
-            img = predict_views(self.nets[m], t.float(), b.float())
+            img = predict_views(self.nets[m], t.float(), b.float(), names=[self.template.name] * b.shape[0],
+                                history=history if m == "pos" and self.lags() else None)
             if not bool(torch.isfinite(img).all()):
                 raise SkinfreeError(f"the {m!r} network of baseline {self.name!r} produced NaN/inf")
             out[m] = img
@@ -252,6 +285,18 @@ class ImageBaseline(TorchBaseline):
         """(B, N, 3) fused vertices in the images' frame (``body_bf`` (B, V, 3) for the collision term)."""
         res = self.fuser(images["pos"], images["nrm"], body_bf, None if body_bf is None else self.body.faces)
         return res.vertices.detach()
+
+    def _history(self, bo, sl: slice, shape: np.ndarray) -> torch.Tensor | None:
+        """(B, L, V, 3, H, W) body position images :meth:`lags` frames before each frame of ``sl`` (frame 0
+        where a lag reaches before it, as training items are built); None without lags."""
+        lags = self.lags()
+        if not lags:
+            return None
+        frames = torch.arange(len(bo.vertices))[sl]
+        earlier = torch.cat([(frames - lag).clamp(min=0) for lag in lags])
+        img = self.cache.render_body_images(bo.vertices[earlier], bo.root_transform[earlier], self.template.name,
+                                            shape)["body_pos"]
+        return img.reshape(len(lags), len(frames), *img.shape[1:]).transpose(0, 1)
 
     def predict(self, poses, root_translation, body_shape) -> np.ndarray:
         """(T, N, 3) float32 world-frame garment vertices, metres, for a motion (see :class:`Baseline`).
@@ -266,7 +311,7 @@ class ImageBaseline(TorchBaseline):
         for a in range(0, len(p), bsz):
             sl = slice(a, a + bsz)
             sub = BodyOutput(bo.vertices[sl], bo.bone_transforms[sl], bo.root_transform[sl])
-            out.append(np.asarray(self._predict_frames(sub, s), np.float32))
+            out.append(np.asarray(self._predict_frames(sub, s, self._history(bo, sl, s)), np.float32))
         v = np.concatenate(out)
         if not np.isfinite(v).all():
             raise SkinfreeError(f"baseline {self.name!r} produced non-finite vertices")

@@ -10,6 +10,11 @@ image-transfer networks, trainer and fusion unchanged:
 - ``lbs_it`` (LBS + IT): the networks refine images of the LBS-posed template (rendered through the same
   raster, in the normalised body frame) into the posed-garment images, as DeepWrinkles-style methods do;
   prediction fuses them like our method.
+
+Each also comes on our base (``it_lbs_base``, ``lbs_it_base``): the networks, their kernel ridge base and
+training over cross-fitted bases are ours, so the rows differ from ours only by the skinning. IT + LBS's base
+is not anchored to the posed body (its targets are unposed); LBS + IT's networks read the skinned template
+where ours read the template.
 """
 
 from __future__ import annotations
@@ -66,12 +71,12 @@ class ITLBSBaseline(_SkinnedImageBaseline):
         item["target_pos"], item["target_nrm"] = pos[0], nrm[0]
         return item
 
-    def _predict_frames(self, bo, shape: np.ndarray) -> np.ndarray:
+    def _predict_frames(self, bo, shape: np.ndarray, history: torch.Tensor | None = None) -> np.ndarray:
         name = self.template.name
         bimg = self.cache.render_body_images(bo.vertices, bo.root_transform, name, shape)
         timg = self.cache.template_images(name)
         img = self.transfer({"pos": timg["template_pos"], "nrm": timg["template_nrm"]},
-                            {"pos": bimg["body_pos"], "nrm": bimg["body_nrm"]})
+                            {"pos": bimg["body_pos"], "nrm": bimg["body_nrm"]}, history)
         rest = self.skin.canon.rest(shape)
         b = len(bo.vertices)
         root0 = rest.root_transform.expand(b, -1, -1)
@@ -95,15 +100,31 @@ class LBSITBaseline(_SkinnedImageBaseline):
         p, n = self._override(cid)
         pos, nrm = self._render(p[k:k + 1], n[k:k + 1])
         item["template_pos"], item["template_nrm"] = pos[0], nrm[0]
-        # a name per frame: the trainer shares one garment encoding only between identical template images
-        item["template"] = f"{self.template.name}@{cid}#{k}"
+        if self.base == "template":  # a name per frame; a ridge base is per garment name, and the trainer
+            item["template"] = f"{self.template.name}@{cid}#{k}"  # shares encodings of identical images only
         return item
 
-    def _predict_frames(self, bo, shape: np.ndarray) -> np.ndarray:
+    def _predict_frames(self, bo, shape: np.ndarray, history: torch.Tensor | None = None) -> np.ndarray:
         name = self.template.name
         bimg = self.cache.render_body_images(bo.vertices, bo.root_transform, name, shape)
         p = self._frames_geometry(bo, shape)
         pos, nrm = self._render(p)
-        img = self.transfer({"pos": pos, "nrm": nrm}, {"pos": bimg["body_pos"], "nrm": bimg["body_nrm"]})
+        img = self.transfer({"pos": pos, "nrm": nrm}, {"pos": bimg["body_pos"], "nrm": bimg["body_nrm"]}, history)
         v = self.fuse(img, to_body_frame(bo.vertices, bo.root_transform))
         return from_body_frame(v, bo.root_transform).numpy()
+
+
+class ITLBSOurBase(ITLBSBaseline):
+    """IT + LBS over our networks and kernel ridge base (not anchored: the canonical garment does not follow the
+    posed body)."""
+
+    name = "it_lbs_base"
+    base = "ridge"
+    anchor = False
+
+
+class LBSITOurBase(LBSITBaseline):
+    """LBS + IT over our networks and anchored kernel ridge base, the networks reading the skinned template."""
+
+    name = "lbs_it_base"
+    base = "ridge"

@@ -62,6 +62,8 @@ BASELINES: dict[str, BaselineInfo] = {
     "gcn3d": BaselineInfo("skinfree.baselines.regress3d:GCN3DBaseline", "3D GCN"),
     "it_lbs": BaselineInfo("skinfree.baselines.image_lbs:ITLBSBaseline", "IT + LBS", networks=2),
     "lbs_it": BaselineInfo("skinfree.baselines.image_lbs:LBSITBaseline", "LBS + IT", networks=2),
+    "it_lbs_base": BaselineInfo("skinfree.baselines.image_lbs:ITLBSOurBase", "IT + LBS, our base", networks=2),
+    "lbs_it_base": BaselineInfo("skinfree.baselines.image_lbs:LBSITOurBase", "LBS + IT, our base", networks=2),
     "auto_uv": BaselineInfo("skinfree.baselines.auto_uv:AutoUVBaseline", "Auto-UV", networks=2),
 }
 

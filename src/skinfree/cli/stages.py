@@ -107,7 +107,8 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the later-stage sub-commands to the ``skinfree`` parser."""
-    b = sub.add_parser("baseline", help="train a baseline (lbs, mlp3d, gcn3d, it_lbs, lbs_it, auto_uv) on a dataset")
+    b = sub.add_parser("baseline", help="train a baseline (lbs, mlp3d, gcn3d, it_lbs, lbs_it, it_lbs_base, "
+                                        "lbs_it_base, auto_uv) on a dataset")
     b.add_argument("name", help="baseline name")
     b.add_argument("--data", type=Path, required=True, help="dataset folder (its train split is used)")
     b.add_argument("--out", type=Path, required=True, help="baseline folder (pass it to skinfree evaluate --runs)")
