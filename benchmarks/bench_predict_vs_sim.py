@@ -48,7 +48,7 @@ def _predictor(a, ds):
         cache._encoding = PositionEncoding(v.min(0) - pad, v.max(0) + pad)
     gp = GarmentPredictor.__new__(GarmentPredictor)
     gp.run, gp.cache, gp.fusion, gp._fusers = None, cache, fusion, {}
-    nets = {m: TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False, modality=m) for m in ("pos", "nrm")}
+    nets = {m: TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False) for m in ("pos", "nrm")}
     for modality, net in nets.items():
         if net.ridge is not None:
             # untrained: a ridge base fitted to noise over every pixel costs at least what a real one does

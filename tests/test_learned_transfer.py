@@ -13,14 +13,7 @@ from skinfree.train import load_run, make_train_config, train
 from skinfree.train.checkpoint import load_checkpoint
 from skinfree.train.data import collate
 from skinfree.train.synthetic import SyntheticFrames
-from skinfree.train.trainer import (
-    crossfit_bases,
-    crossfit_folds,
-    fit_ridge_base,
-    motion_rms,
-    offset_rms,
-    residual_rms,
-)
+from skinfree.train.trainer import crossfit_bases, crossfit_folds, fit_ridge_base, offset_rms, residual_rms
 
 torch.set_num_threads(1)
 
@@ -159,30 +152,3 @@ def test_trainable_blocks_freeze_pretrained_weights_only(tmp_path):
     cfg.weights = str(f)
     frozen = build_encoder(cfg, 16)
     assert not all(p.requires_grad for p in frozen.parameters()) and any(p.requires_grad for p in frozen.parameters())
-
-
-def test_the_pixel_path_reads_the_motion_in_units_of_its_rms_when_asked(tmp_path):
-    cfg = tiny("model.base=ridge", "model.base_kernel=3", "model.decoder.skip_channels=8",
-               "model.decoder.skip_history=true", "iterations=2", "model.base_crossfit=0")
-    tr = SyntheticFrames(24, 16, clips=2)
-    pos = TransferNet(cfg.model, 16, load_pretrained=False, modality="pos")
-    assert pos.history_lags == len(cfg.model.history_lags()) > 0
-    assert TransferNet(cfg.model, 16, load_pretrained=False, modality="nrm").history_lags == 0
-    b = collate([tr[i] for i in range(len(tr))])
-    body, hist, m = b["body_pos"], b["body_pos_history"], b["mask"].unsqueeze(1).expand_as(b["body_pos_history"])
-    want = torch.stack([((body - hist[:, j])[m[:, j] > 0.5]).pow(2).mean().sqrt() for j in range(hist.shape[1])])
-    torch.testing.assert_close(motion_rms(tr, "pos"), want.float(), rtol=1e-4, atol=1e-7)
-    torch.nn.init.normal_(pos.decoder.out.weight, std=0.1)
-    t = b["template_pos"]
-    with torch.no_grad():
-        moved = hist.clone()
-        moved[:, 0] += 0.2
-        d = predict_views(pos, t, body, base=t, history=moved) - predict_views(pos, t, body, base=t, history=hist)
-    assert float(d.abs().max()) > 1e-4  # the same frame, another motion: another residual
-    with pytest.raises(SkinfreeError, match="earlier body images"):
-        predict_views(pos, t, body, base=t)
-    with pytest.raises(SkinfreeError, match="skip_history needs"):
-        tiny("model.decoder.skip_history=true", "model.decoder.skip_channels=0")
-    train(cfg, tr, None, tmp_path, "pos", quiet=True)
-    nets, _ = load_run(tmp_path, "cpu", ("pos",))
-    torch.testing.assert_close(nets["pos"].motion_scale, motion_rms(tr, "pos"))

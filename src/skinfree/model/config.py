@@ -73,8 +73,6 @@ class DecoderConfig:
             base images, and the body's and base's offsets from the template in units of their training RMS)
             into the decoder's last stage (0: none, the paper's decoder sees the tokens only). Without it the
             network learns the mean residual and little else (docs/findings.md, networks).
-        skip_history: the position network's pixel path also reads the body's change since each of the base's
-            ``model.base_history`` lags, in units of its training RMS (the motion a frame alone does not show).
     """
 
     channels: int = 256
@@ -82,7 +80,6 @@ class DecoderConfig:
     min_channels: int = 32
     groups: int = 8
     skip_channels: int = 0
-    skip_history: bool = False
 
 
 @dataclass
@@ -201,9 +198,6 @@ class ModelConfig:
             raise SkinfreeError(f"model.base_crossfit must be 0 (off) or at least 2 folds, got {self.base_crossfit}")
         if self.decoder.skip_channels < 0 or self.decoder.skip_channels % self.decoder.groups:
             raise SkinfreeError("model.decoder.skip_channels must be 0 or a positive multiple of decoder.groups")
-        if self.decoder.skip_history and not (self.decoder.skip_channels and self.history_lags()):
-            raise SkinfreeError("model.decoder.skip_history needs the pixel path (model.decoder.skip_channels) and "
-                                "a base that looks back (model.base_history with model.base_kernel > 0)")
         if self.refine.num_blocks < 0:
             raise SkinfreeError("model.refine.num_blocks must be >= 0")
         if self.decoder.channels % self.decoder.groups or self.decoder.min_channels % self.decoder.groups:

@@ -28,12 +28,9 @@ class TransferNet(nn.Module):
         cfg: architecture.
         image_size: the square image side it accepts, pixels (``render.image_size`` of the run).
         load_pretrained: load ``cfg.encoder.weights`` (False when weights come from a checkpoint).
-        modality: ``"pos"`` or ``"nrm"``; only a position network's pixel path reads the motion history
-            (``model.decoder.skip_history``); None: no history.
     """
 
-    def __init__(self, cfg: ModelConfig, image_size: int, load_pretrained: bool = True,
-                 modality: str | None = None) -> None:
+    def __init__(self, cfg: ModelConfig, image_size: int, load_pretrained: bool = True) -> None:
         super().__init__()
         cfg.validate()
         cfg.check_image_size(image_size)
@@ -51,16 +48,13 @@ class TransferNet(nn.Module):
         # the pixel path sees template, body and base, and the body's and base's offsets from the template in
         # units of their training RMS: raw, a frame's offsets are a few per cent of the image's values and the
         # network learns little beyond the mean residual
-        self.history_lags = len(cfg.history_lags()) if cfg.decoder.skip_history and modality == "pos" else 0
-        self.decoder = Decoder(dim, grid, stride, cfg.decoder, skip_in=15 + 3 * self.history_lags)
+        self.decoder = Decoder(dim, grid, stride, cfg.decoder, skip_in=15)
         self.ridge: RidgeBase | None = RidgeBase.from_config(cfg) if cfg.base == "ridge" else None
         # "auto" is set from the training residual before training (train.trainer); saved with the weights
         scale = 1.0 if cfg.residual_scale == "auto" else float(cfg.residual_scale)
         self.register_buffer("residual_scale", torch.tensor(scale))
         # RMS of body - template and base - template over the training garment pixels (set by train.trainer)
         self.register_buffer("offset_scale", torch.ones(2))
-        if self.history_lags:  # RMS of body - its lagged image, per lag (set by train.trainer)
-            self.register_buffer("motion_scale", torch.ones(self.history_lags))
 
     def check_images(self, x: torch.Tensor, name: str) -> None:
         """Raise :class:`SkinfreeError` unless ``x`` is (N, 3, S, S) with S the network's image size."""
@@ -84,7 +78,7 @@ class TransferNet(nn.Module):
 
     def forward(self, template: torch.Tensor, body: torch.Tensor, garment_tokens: torch.Tensor | None = None,
                 template_groups: tuple[torch.Tensor, torch.Tensor] | None = None,
-                base: torch.Tensor | None = None, history: torch.Tensor | None = None) -> torch.Tensor:
+                base: torch.Tensor | None = None) -> torch.Tensor:
         """Predicted posed-garment image (N, 3, H, W) = base + decoder(refine(garment, body)), the base being
         the template image (the paper) or ``base`` (N, 3, H, W) (the ridge base of :func:`predict_views`).
 
@@ -95,8 +89,6 @@ class TransferNet(nn.Module):
             template_groups: optional ``(first (U,), inverse (N,))``: ``template`` holds only U distinct
                 images, ``template[first[u]]``, and row n equals ``template[first[inverse[n]]]``; the
                 garment is then encoded U times instead of N (same result and gradients).
-            history: (N, L, 3, H, W) the body images :attr:`history_lags` lags before; needed exactly when
-                the pixel path reads the motion (``model.decoder.skip_history``).
         """
         self.check_images(template, "template")
         if body.shape[0] != template.shape[0]:
@@ -110,23 +102,14 @@ class TransferNet(nn.Module):
         b = self.encode_body(body)
         g = self.refine(garment_tokens, b)
         base = template if base is None else base
-        pixels = self.pixel_inputs(template, body, base, history) if self.decoder.skip is not None else None
+        pixels = self.pixel_inputs(template, body, base) if self.decoder.skip is not None else None
         return base + self.residual_scale * self.decoder(g, pixels)
 
-    def pixel_inputs(self, template: torch.Tensor, body: torch.Tensor, base: torch.Tensor,
-                     history: torch.Tensor | None = None) -> torch.Tensor:
-        """The decoder's pixel path input (N, 15 + 3 L, H, W): the three (N, 3, H, W) images, the body's and
-        base's offsets from the template divided by :attr:`offset_scale`, and with :attr:`history_lags` L the
-        body's change since each of ``history`` (N, L, 3, H, W) divided by ``motion_scale``."""
+    def pixel_inputs(self, template: torch.Tensor, body: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+        """The decoder's pixel path input (N, 15, H, W): the three (N, 3, H, W) images and the body's and base's
+        offsets from the template divided by :attr:`offset_scale`."""
         s = self.offset_scale
-        parts = [template, body, base, (body - template) / s[0], (base - template) / s[1]]
-        if self.history_lags:
-            if history is None or history.shape[1] != self.history_lags:
-                raise SkinfreeError(f"this position network reads the body's motion: it needs {self.history_lags} "
-                                    f"earlier body images per frame (model.decoder.skip_history)")
-            motion = (body.unsqueeze(1) - history) / self.motion_scale.view(1, -1, 1, 1, 1)
-            parts.append(motion.flatten(1, 2))
-        return torch.cat(parts, 1)
+        return torch.cat([template, body, base, (body - template) / s[0], (base - template) / s[1]], 1)
 
     def num_parameters(self, trainable_only: bool = False) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
@@ -197,14 +180,5 @@ def predict_views(net: nn.Module, template: torch.Tensor, body: torch.Tensor,
         if names is None or len(names) != bsz:
             raise SkinfreeError("a network with a ridge base needs the garment name of every frame")
         base = fold_views(ridge(names, body, history))
-    out = net(fold_views(template), fold_views(body), garment_tokens, groups, base, pixel_history(net, history))
+    out = net(fold_views(template), fold_views(body), garment_tokens, groups, base)
     return unfold_views(out, views)
-
-
-def pixel_history(net: nn.Module, history: torch.Tensor | None) -> torch.Tensor | None:
-    """(B*V, L, 3, H, W) the earlier body images ``history`` (B, L, V, 3, H, W) per folded view, for a network
-    whose pixel path reads them (None otherwise)."""
-    if not getattr(getattr(net, "module", net), "history_lags", 0) or history is None:
-        return None
-    return history.transpose(1, 2).reshape(history.shape[0] * history.shape[2], *history.shape[1:2],
-                                           *history.shape[3:])

@@ -10,7 +10,7 @@ from typing import Any
 import torch
 
 from skinfree.errors import SkinfreeError
-from skinfree.model.network import TransferNet, fold_views, pixel_history, unfold_views
+from skinfree.model.network import TransferNet, fold_views, unfold_views
 
 log = logging.getLogger(__name__)
 _bf16_checked = False  # once per process: the training loop asks every step
@@ -142,7 +142,7 @@ class TransferPredictor:
                 out[m] = unfold_views(fold_views(t_b) if base is None else base, views)
                 continue
             with self._autocast():  # base + residual: an fp32 base plus a bf16 residual adds in fp32
-                pred = net(fold_views(t_b), fold_views(body), tok_b, None, base, pixel_history(net, hist))
+                pred = net(fold_views(t_b), fold_views(body), tok_b, None, base)
             out[m] = unfold_views(pred.float(), views)
         return out
 

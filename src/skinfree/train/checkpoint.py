@@ -193,7 +193,7 @@ def load_run(run_dir: str | os.PathLike, device: str | torch.device = "cpu",
         if not has_checkpoint(run / m):
             raise SkinfreeError(f"{run} has no trained {m!r} network")
         tensors, _, _ = load_checkpoint(run / m, with_optim=False)
-        net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False, modality=m)
+        net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=False)
         load_weights_into(net, tensors, run / m / "model.safetensors")
         models[m] = net.to(device).eval()
     return models, cfg

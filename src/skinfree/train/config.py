@@ -164,8 +164,7 @@ ADDED_KEYS: dict[str, object] = {"model.refine.cross_pos": False, "model.base_an
                                  "render.fov_deg": FOV_DEG, "render.margin": MARGIN, "model.base_history": [],
                                  "model.base_anchor_gain": 0.0, "model.base_anchor_gain_loose_only": False,
                                  "model.base_garment_bones": False, "model.residual_scale": 1.0,
-                                 "model.base_crossfit": 0, "model.decoder.skip_channels": 0,
-                                 "model.decoder.skip_history": False}
+                                 "model.base_crossfit": 0, "model.decoder.skip_channels": 0}
 # Added keys that change nothing while another setting is off: left out of identities then, whatever their value
 # (a linear ridge is the same model whichever kernel rank the config carries).
 INERT_UNLESS: dict[str, tuple[str, object]] = {"model.base_anchor_fill": ("model.base_anchor", False),

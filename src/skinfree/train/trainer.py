@@ -171,8 +171,7 @@ def evaluate_network(net: TransferNet, ds: Dataset, modality: str, batch_size: i
         tmpl, body, tgt, mask = _to(batch, keys, dist.device)
         ridge = (net.ridge(batch["template"], body, _history(batch, modality, dist.device))
                  if net.ridge is not None else None)  # once: the prediction adds its residual to it
-        pred = predict_views(net, tmpl, body, names=batch.get("template"), base=ridge,
-                             history=_history(batch, modality, dist.device)).float()
+        pred = predict_views(net, tmpl, body, names=batch.get("template"), base=ridge).float()
         e, c = masked_mae_sums(pred, tgt, mask)
         b, _ = masked_mae_sums(tmpl, tgt, mask)
         r = masked_mae_sums(ridge.float(), tgt, mask)[0] if ridge is not None else b
@@ -371,20 +370,6 @@ def training_scales(net: TransferNet, ds: Dataset, modality: str,
     return float(rms[0]), rms[1:].clamp_min(1e-6).float()
 
 
-@torch.no_grad()
-def motion_rms(ds: Dataset, modality: str) -> torch.Tensor:
-    """(L,) RMS of the body image minus each of its earlier frames' (``body_<m>_history``) over the garment
-    pixels of every item of ``ds``, floored at 1e-6 (the pixel path's ``motion_scale``)."""
-    sq, cnt = None, 0.0
-    for s in range(0, len(ds), 32):  # type: ignore[arg-type]
-        batch = collate([ds[i] for i in range(s, min(s + 32, len(ds)))])  # type: ignore[arg-type]
-        body, hist, mask = batch[f"body_{modality}"].float(), batch[history_key(modality)].float(), batch["mask"]
-        d = ((body.unsqueeze(1) - hist) * mask.unsqueeze(1)).pow(2).double().sum((0, 2, 3, 4, 5))
-        sq = d if sq is None else sq + d
-        cnt += float(mask.expand_as(body).sum())
-    return (sq / max(cnt, 1e-12)).sqrt().clamp_min(1e-6).float()
-
-
 def residual_rms(net: TransferNet, ds: Dataset, modality: str, bases: torch.Tensor | None) -> float:
     """RMS of target - base over the garment pixels of every item of ``ds`` (see :func:`training_scales`)."""
     return training_scales(net, ds, modality, bases)[0]
@@ -400,7 +385,7 @@ def _build(cfg: TrainConfig, modality: str, ckdir: Path, device: torch.device, r
     """The network, its trainable parameters, the optimiser and the state, restored from ``ckdir`` when
     ``resuming``."""
     torch.manual_seed(cfg.seed * 7919 + _MODALITY_SEED[modality])
-    net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=not resuming, modality=modality).to(device)
+    net = TransferNet(cfg.model, cfg.render.image_size, load_pretrained=not resuming).to(device)
     params = [p for p in net.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.optim.lr, betas=tuple(cfg.optim.betas),
                            weight_decay=cfg.optim.weight_decay)
@@ -440,8 +425,6 @@ def _prepare_data(cfg: TrainConfig, net: TransferNet, modality: str, train_ds: D
                 log.info("%s: residual scale %.5f (RMS of the training residual)", modality, residual)
         if net.decoder.skip is not None:
             net.offset_scale.copy_(offsets)
-        if net.history_lags:
-            net.motion_scale.copy_(motion_rms(train_ds, modality))
     return (train_ds if bases is None else _WithBase(train_ds, bases)), val_ds
 
 
