@@ -262,26 +262,37 @@ def update(text: str, results: Path = RESULTS) -> str:
     return REGION.sub(sub, text)
 
 
+def _merge_methods(into: dict[str, dict], methods: dict) -> None:
+    for name, per_garment in methods.items():
+        row = into.setdefault(name, {})
+        for g, figs in per_garment.items():
+            if g in row and row[g] != figs:
+                raise ValueError(f"method {name!r} on garment {g!r} comes from two runs with different figures")
+            row[g] = figs
+
+
 def merge(docs: list[dict], commit: str | None = None) -> dict:
-    """One document of several ``results.json`` (or merged) documents. A method's figures on a garment may
-    come from one source only, unless they are the same figures (the same run seen twice)."""
+    """One document of several ``results.json`` (or merged) documents, their ``validation`` rows too. A method's
+    figures on a garment may come from one source only, unless they are the same figures (the same run seen
+    twice)."""
     methods: dict[str, dict] = {}
+    validation: dict[str, dict] = {}
     runs = []
     for doc in docs:
-        for name, per_garment in doc["methods"].items():
-            row = methods.setdefault(name, {})
-            for g, figs in per_garment.items():
-                if g in row and row[g] != figs:
-                    raise ValueError(f"method {name!r} on garment {g!r} comes from two runs with different figures")
-                row[g] = figs
+        _merge_methods(methods, doc["methods"])
+        val = doc.get("validation") or {}
+        _merge_methods(validation, val.get("methods", val))
         for run in doc.get("runs") or [{"command": doc.get("command"), "commit": doc.get("commit"),
                                         "methods": sorted(doc["methods"]),
                                         "garments": sorted({g for v in doc["methods"].values() for g in v})}]:
             runs.append({**run, "commit": run.get("commit") or commit})
     cmds = [r["command"] for r in runs if r.get("command")]
     commits = {r["commit"] for r in runs}
-    return {"command": " ; ".join(cmds), "commit": commits.pop() if len(commits) == 1 else commit,
-            "methods": {n: dict(sorted(v.items())) for n, v in sorted(methods.items())}, "runs": runs}
+    out = {"command": " ; ".join(cmds), "commit": commits.pop() if len(commits) == 1 else commit,
+           "methods": {n: dict(sorted(v.items())) for n, v in sorted(methods.items())}, "runs": runs}
+    if validation:
+        out["validation"] = {n: dict(sorted(v.items())) for n, v in sorted(validation.items())}
+    return out
 
 
 def _documents(paths: list[str] | None) -> list[Path]:

@@ -30,6 +30,11 @@ def test_merge_joins_garments_and_refuses_two_figures_for_one_cell():
         merge([a, _doc("skirt", 31.0, 35.0, "run c")])
     t = table(m["methods"], "rmse_mm", ["ours", "lbs"]).splitlines()
     assert t[2] == "| ours | **44.00** | **30.00** |" and t[3] == "| lbs | 54.00 | 35.00 |"
+    assert "validation" not in m  # none given, none made up
+    a["validation"] = _doc("skirt", 12.0, 17.0, "")["methods"]
+    b["validation"] = {"methods": _doc("dress", 20.0, 25.0, "")["methods"]}  # either shape a document holds
+    v = merge([a, b])["validation"]
+    assert v["ours"] == {"dress": b["validation"]["methods"]["ours"]["dress"], "skirt": a["validation"]["ours"]["skirt"]}
 
 
 def test_cli_writes_the_merge_with_the_previous_document(tmp_path):
@@ -84,8 +89,8 @@ def test_generated_tables_of_the_readme_and_results_page_match_their_json():
             assert body == region_body(region_text(name, opts)), f"{doc}: stale table {name!r} ({opts})"
             found.setdefault(doc, []).append(name)
     readme = set(found.get("README.md", []))
-    assert {"benchmark_tshirt", "learned_transfer", "demo", "speed", "realism"} <= readme, readme
-    assert {"benchmark", "benchmark_tshirt", "learned_transfer", "demo", "speed", "realism"} <= set(
+    assert {"benchmark_current", "learned_transfer", "demo", "speed", "realism"} <= readme, readme
+    assert {"benchmark", "benchmark_current", "learned_transfer", "demo", "speed", "realism"} <= set(
         found.get("docs/results.md", []))
 
 
