@@ -39,6 +39,7 @@ from skinfree.errors import SkinfreeError
 from skinfree.fusion.fuse import DEFAULT_PRESET, Fuser, FusionConfig
 from skinfree.geometry.mesh import vertex_normals
 from skinfree.io import atomic_write_text
+from skinfree.model.linear_base import earlier_frames
 from skinfree.model.network import predict_views
 from skinfree.render.encoding import PositionEncoding, decode_normals, encode_normals
 from skinfree.render.image_dataset import ClipFrames, RenderCache
@@ -133,8 +134,7 @@ class FrameItems(ClipFrames):
     def frame(self, clip_id: str, k: int) -> dict:
         item = self.owner._item(clip_id, k)
         if self.lags:
-            item[history_key("pos")] = torch.stack([self.cache.body_pos(clip_id, max(0, k - lag))
-                                                    for lag in self.lags])
+            item[history_key("pos")] = self.cache.body_pos_history(clip_id, k, self.lags)
         return item
 
 
@@ -275,7 +275,7 @@ class ImageBaseline(TorchBaseline):
             if t.ndim == 4:
                 t = t.unsqueeze(0).expand(b.shape[0], *t.shape)
             img = predict_views(self.nets[m], t.float(), b.float(), names=[self.template.name] * b.shape[0],
-                                history=history if m == "pos" and self.lags() else None)
+                                history=history if m == "pos" else None)
             if not bool(torch.isfinite(img).all()):
                 raise SkinfreeError(f"the {m!r} network of baseline {self.name!r} produced NaN/inf")
             out[m] = img
@@ -285,18 +285,6 @@ class ImageBaseline(TorchBaseline):
         """(B, N, 3) fused vertices in the images' frame (``body_bf`` (B, V, 3) for the collision term)."""
         res = self.fuser(images["pos"], images["nrm"], body_bf, None if body_bf is None else self.body.faces)
         return res.vertices.detach()
-
-    def _history(self, bo, sl: slice, shape: np.ndarray) -> torch.Tensor | None:
-        """(B, L, V, 3, H, W) body position images :meth:`lags` frames before each frame of ``sl`` (frame 0
-        where a lag reaches before it, as training items are built); None without lags."""
-        lags = self.lags()
-        if not lags:
-            return None
-        frames = torch.arange(len(bo.vertices))[sl]
-        earlier = torch.cat([(frames - lag).clamp(min=0) for lag in lags])
-        img = self.cache.render_body_images(bo.vertices[earlier], bo.root_transform[earlier], self.template.name,
-                                            shape)["body_pos"]
-        return img.reshape(len(lags), len(frames), *img.shape[1:]).transpose(0, 1)
 
     def predict(self, poses, root_translation, body_shape) -> np.ndarray:
         """(T, N, 3) float32 world-frame garment vertices, metres, for a motion (see :class:`Baseline`).
@@ -308,10 +296,15 @@ class ImageBaseline(TorchBaseline):
         bo = self.body.forward(p, tr, s)
         out = []
         bsz = self.config.predict_batch
+        lags = self.lags()
+        # a base that looks back reads earlier frames, across batch boundaries: the motion's body images once
+        body_pos = (self.cache.render_body_images(bo.vertices, bo.root_transform, self.template.name, s)["body_pos"]
+                    if lags else None)
         for a in range(0, len(p), bsz):
             sl = slice(a, a + bsz)
             sub = BodyOutput(bo.vertices[sl], bo.bone_transforms[sl], bo.root_transform[sl])
-            out.append(np.asarray(self._predict_frames(sub, s, self._history(bo, sl, s)), np.float32))
+            hist = None if body_pos is None else earlier_frames(body_pos, torch.arange(len(p))[sl], lags)
+            out.append(np.asarray(self._predict_frames(sub, s, hist), np.float32))
         v = np.concatenate(out)
         if not np.isfinite(v).all():
             raise SkinfreeError(f"baseline {self.name!r} produced non-finite vertices")

@@ -100,8 +100,10 @@ class LBSITBaseline(_SkinnedImageBaseline):
         p, n = self._override(cid)
         pos, nrm = self._render(p[k:k + 1], n[k:k + 1])
         item["template_pos"], item["template_nrm"] = pos[0], nrm[0]
-        if self.base == "template":  # a name per frame; a ridge base is per garment name, and the trainer
-            item["template"] = f"{self.template.name}@{cid}#{k}"  # shares encodings of identical images only
+        # a name per frame keeps the trainer from sharing one garment encoding between them; a ridge base is
+        # per garment name, and the trainer then finds the images differ and shares nothing either
+        if self.base == "template":
+            item["template"] = f"{self.template.name}@{cid}#{k}"
         return item
 
     def _predict_frames(self, bo, shape: np.ndarray, history: torch.Tensor | None = None) -> np.ndarray:

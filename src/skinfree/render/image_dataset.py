@@ -427,6 +427,11 @@ class RenderCache:
         """(V, 3, H, W) the posed-body position image of one frame (as in :meth:`frame_images`)."""
         return self._body_frame(cid, int(frame))[:, :3].contiguous()
 
+    def body_pos_history(self, cid: str, frame: int, lags: Sequence[int]) -> torch.Tensor:
+        """(L, V, 3, H, W) :meth:`body_pos` of the frames ``lags`` before ``frame`` (frame 0 where a lag reaches
+        before it): the ``body_pos_history`` of a frame item."""
+        return torch.stack([self.body_pos(cid, max(0, int(frame) - lag)) for lag in lags])
+
     def _body_frame(self, cid: str, frame: int) -> torch.Tensor:
         """(V, 6, H, W) encoded body positions and normals of one frame."""
         a = self.clip_attributes(cid)
@@ -543,8 +548,7 @@ class FrameImageDataset(ClipFrames):
     def frame(self, clip_id: str, k: int) -> dict:
         item = self.cache.frame_images(clip_id, k)
         if self.history:
-            item["body_pos_history"] = torch.stack([self.cache.body_pos(clip_id, max(0, k - lag))
-                                                    for lag in self.history])
+            item["body_pos_history"] = self.cache.body_pos_history(clip_id, k, self.history)
         return item
 
     def encoding(self, template: str | None = None) -> PositionEncoding:
