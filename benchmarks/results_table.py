@@ -272,9 +272,9 @@ def _merge_methods(into: dict[str, dict], methods: dict) -> None:
 
 
 def merge(docs: list[dict], commit: str | None = None) -> dict:
-    """One document of several ``results.json`` (or merged) documents, their ``validation`` rows too. A method's
-    figures on a garment may come from one source only, unless they are the same figures (the same run seen
-    twice)."""
+    """One document of several ``results.json`` (or merged) documents, their ``validation`` rows too, and under
+    each run the clips it was benchmarked without (``failed_clips``). A method's figures on a garment may come
+    from one source only, unless they are the same figures (the same run seen twice)."""
     methods: dict[str, dict] = {}
     validation: dict[str, dict] = {}
     runs = []
@@ -282,9 +282,11 @@ def merge(docs: list[dict], commit: str | None = None) -> dict:
         _merge_methods(methods, doc["methods"])
         val = doc.get("validation") or {}
         _merge_methods(validation, val.get("methods", val))
-        for run in doc.get("runs") or [{"command": doc.get("command"), "commit": doc.get("commit"),
-                                        "methods": sorted(doc["methods"]),
-                                        "garments": sorted({g for v in doc["methods"].values() for g in v})}]:
+        one = {"command": doc.get("command"), "commit": doc.get("commit"), "methods": sorted(doc["methods"]),
+               "garments": sorted({g for v in doc["methods"].values() for g in v})}
+        if doc.get("failed_clips"):  # clips a run was benchmarked without: its figures are on the rest
+            one["failed_clips"] = doc["failed_clips"]
+        for run in doc.get("runs") or [one]:
             runs.append({**run, "commit": run.get("commit") or commit})
     cmds = [r["command"] for r in runs if r.get("command")]
     commits = {r["commit"] for r in runs}

@@ -151,3 +151,26 @@ def test_results_carry_the_validation_rows_and_the_bases_alone(tmp_path):
     assert doc["validation"]["ours"]["tshirt"]["rmse_mm"] == 9.0
     assert doc["validation"]["base_only"]["tshirt"]["normal_err_deg"] == 7.5
     assert json.loads((tmp_path / "r.json").read_text()) == doc
+
+
+def test_failed_clips_are_refused_or_left_out_by_name(tmp_path, tiny_dataset_dir):
+    import shutil
+
+    from skinfree.data.dataset import GarmentDataset
+    from skinfree.pipeline.benchmark import BenchmarkConfig, _check_garments, run_benchmark, write_results
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset_dir, root, ignore=shutil.ignore_patterns("render_cache"))
+    ds = GarmentDataset(root)
+    cid = sorted(ds.planned_clips)[0]
+    ds.clip_path(cid).unlink()
+    with pytest.raises(SkinfreeError, match="not simulated yet"):  # neither done nor failed: generate finishes it
+        _check_garments(ds, ["tshirt"], skip_failed=True)
+    ds.failed_path(cid).write_text(json.dumps({"clip": cid, "error": "garment exploded at frame 3"}))
+    with pytest.raises(SkinfreeError, match=r"1 of the 2 clips of 'tshirt' .* failed to simulate .*exploded at "
+                                            r"frame 3\); --skip-failed"):
+        run_benchmark(tmp_path / "b", BenchmarkConfig(data=str(root), methods=["ours"]), progress=False)
+    garments, failed = _check_garments(ds, ["tshirt"], skip_failed=True)
+    assert garments == ["tshirt"] and failed == {cid: "garment exploded at frame 3"}
+    doc = write_results(tmp_path / "r.json", {}, [], {}, failed_clips=failed)
+    assert doc["failed_clips"] == failed

@@ -35,6 +35,10 @@ def test_merge_joins_garments_and_refuses_two_figures_for_one_cell():
     b["validation"] = {"methods": _doc("dress", 20.0, 25.0, "")["methods"]}  # either shape a document holds
     v = merge([a, b])["validation"]
     assert v["ours"] == {"dress": b["validation"]["methods"]["ours"]["dress"], "skirt": a["validation"]["ours"]["skirt"]}
+    b["failed_clips"] = {"dress__s0__131_03_hop@3-4.967": "garment exploded at frame 26"}
+    runs = merge([a, b])["runs"]
+    assert "failed_clips" not in runs[0] and runs[1]["failed_clips"] == b["failed_clips"]
+    assert merge([merge([a, b])])["runs"][1]["failed_clips"] == b["failed_clips"]  # kept through a re-merge
 
 
 def test_cli_writes_the_merge_with_the_previous_document(tmp_path):

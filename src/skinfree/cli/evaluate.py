@@ -67,7 +67,8 @@ def _cmd_benchmark(a: argparse.Namespace) -> int:
                           iterations=a.iterations, train_overrides=[s for s in sets if not s.startswith("fusion.")],
                           fusion_overrides=[s for s in sets if s.startswith("fusion.")],
                           baseline_overrides=a.baseline_set or [],
-                          fusion_ablation=not a.no_fusion_ablation, images=not a.no_images)
+                          fusion_ablation=not a.no_fusion_ablation, images=not a.no_images,
+                          skip_failed=a.skip_failed)
     s = run_benchmark(a.out, cfg, jobs=a.jobs, threads=a.threads, progress=not a.quiet)
     print(format_benchmark_summary(s))
     return 0
@@ -93,6 +94,8 @@ def _register_benchmark(sub: argparse._SubParsersAction) -> None:
                    help="torch threads per worker (default: the cores not already busy, shared out)")
     b.add_argument("--no-fusion-ablation", action="store_true", help="skip the fusion-loss ablation")
     b.add_argument("--no-images", action="store_true", help="tables and plots only")
+    b.add_argument("--skip-failed", action="store_true",
+                   help="benchmark without the clips whose simulation failed (listed in results.json)")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=_cmd_benchmark)
 

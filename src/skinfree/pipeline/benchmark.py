@@ -85,6 +85,8 @@ class BenchmarkConfig:
             on each preset of the fusion ablation).
         fusion_ablation: also evaluate our model with fusion stages switched off (Table 4, right).
         images: side-by-side pictures in the report.
+        skip_failed: benchmark without the clips whose simulation failed (named in ``results.json`` under
+            ``failed_clips``) instead of refusing the dataset.
     """
 
     preset: str = "benchmark"
@@ -98,6 +100,7 @@ class BenchmarkConfig:
     fusion_overrides: list[str] = field(default_factory=list)
     fusion_ablation: bool = True
     images: bool = True
+    skip_failed: bool = False
 
     def validate(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
@@ -264,7 +267,9 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
 
     data = _ground_truth(out, cfg, jobs, progress, seconds)
     ds = GarmentDataset(data)
-    garments = _check_garments(ds, cfg.garments or ds.template_names)
+    garments, failed = _check_garments(ds, cfg.garments or ds.template_names, cfg.skip_failed)
+    if failed and progress:
+        print(f"benchmarking without {len(failed)} clips whose simulation failed: {', '.join(failed)}")
     methods = [METHODS[n] for n in cfg.methods]
     folders = {(m.name, g): out / "models" / g / m.name for m in methods for g in garments}
     runner = _UnitRunner(out, cfg, seconds, jobs, threads or default_threads(jobs), progress)
@@ -295,7 +300,7 @@ def run_benchmark(out: str | os.PathLike, cfg: BenchmarkConfig | None = None, *,
     seconds["evaluate"] = time.perf_counter() - t0
     metrics = summarize(res, all_methods)
     summary = _save_summary(out, cfg, seconds, metrics, total=time.perf_counter() - t_start)
-    write_results(out / "results.json", metrics, methods, seconds, all_methods, validation)
+    write_results(out / "results.json", metrics, methods, seconds, all_methods, validation, failed)
     return summary
 
 
@@ -314,18 +319,27 @@ def _ground_truth(out: Path, cfg: BenchmarkConfig, jobs: int, progress: bool, se
     return data
 
 
-def _check_garments(ds, garments: list[str]) -> list[str]:
-    """``garments``, once each is a garment of dataset ``ds`` whose every planned clip is simulated."""
+def _check_garments(ds, garments: list[str], skip_failed: bool = False) -> tuple[list[str], dict[str, str]]:
+    """``garments``, once each is a garment of dataset ``ds`` whose every planned clip is simulated or, with
+    ``skip_failed``, failed; and {clip: why it failed} of the failed clips left out."""
     missing = sorted(set(garments) - set(ds.template_names))
     if missing:
         raise SkinfreeError(f"dataset {ds.root} has no garment {missing[0]!r} (it has {', '.join(ds.template_names)})")
+    left_out: dict[str, str] = {}
     for g in garments:
         planned = [c for c, info in ds.planned_clips.items() if info["template"] == g]
         unfinished = sorted(set(planned) - set(ds.clip_ids(split=None, template=g)))
-        if unfinished:
-            raise SkinfreeError(f"{len(unfinished)} of the {len(planned)} clips of {g!r} in {ds.root} are not "
-                                f"simulated yet (e.g. {unfinished[0]}); finish them with skinfree data generate")
-    return list(garments)
+        failed = [c for c in unfinished if ds.failed_path(c).exists()]
+        waiting = [c for c in unfinished if c not in failed]
+        if waiting:
+            raise SkinfreeError(f"{len(waiting)} of the {len(planned)} clips of {g!r} in {ds.root} are not "
+                                f"simulated yet (e.g. {waiting[0]}); finish them with skinfree data generate")
+        if failed and not skip_failed:
+            why = read_json(ds.failed_path(failed[0])).get("error", "")
+            raise SkinfreeError(f"{len(failed)} of the {len(planned)} clips of {g!r} in {ds.root} failed to "
+                                f"simulate ({failed[0]}: {why}); --skip-failed benchmarks without them")
+        left_out.update({c: read_json(ds.failed_path(c)).get("error", "") for c in failed})
+    return list(garments), left_out
 
 
 class _UnitRunner:
@@ -424,12 +438,14 @@ def _prediction_units(all_methods: list, test: dict[str, list[str]], data: Path,
 
 
 def write_results(path: Path, metrics: dict, methods: list[BenchMethod], seconds: dict,
-                  all_methods: list | None = None, validation: dict | None = None) -> dict:
+                  all_methods: list | None = None, validation: dict | None = None,
+                  failed_clips: dict[str, str] | None = None) -> dict:
     """The benchmark's figures in machine-readable form (copied to ``docs/results/benchmark.json``):
     ``{"command", "commit", "methods": {NAME: {GARMENT: {rmse_mm, hausdorff_mm, sted, inside_pct,
     normal_err_deg, wrinkle_ratio, train_minutes}}}}`` with NAME the ``--methods`` names; fusion-ablation rows are
     ``ours[PRESET]``, our bases alone ``base_only``; ``validation`` (the same form, the validation clips'
-    metrics) under ``"validation"``."""
+    metrics) under ``"validation"``; the clips left out because their simulation failed, with why, under
+    ``"failed_clips"``."""
     import subprocess
     import sys
 
@@ -460,6 +476,8 @@ def write_results(path: Path, metrics: dict, methods: list[BenchMethod], seconds
            "commit": commit, "methods": table(metrics)}
     if validation is not None:
         doc["validation"] = table(validation)
+    if failed_clips:
+        doc["failed_clips"] = dict(failed_clips)
     atomic_write_json(path, doc)
     return doc
 
