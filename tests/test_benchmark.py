@@ -53,6 +53,10 @@ def test_benchmark_runs_resumes_and_invalidates(tmp_path, tiny_dataset_dir):
     assert s2["metrics"] == s["metrics"]
     assert {lab: prediction_path(out / "report", lab, cid).stat().st_mtime_ns for lab in labels} == stamp
     assert (out / "models" / "tshirt" / "lbs" / "baseline.json").stat().st_mtime_ns == model_stamp
+    from skinfree.pipeline.benchmark import _train_unit  # a kept model adds nothing to its training minutes
+
+    assert _train_unit("lbs", "tshirt", str(tiny_dataset_dir), str(out / "models" / "tshirt" / "lbs"),
+                       _cfg(tiny_dataset_dir)) == 0.0
 
     # more iterations: our networks continue training and only their predictions are redone
     s3 = run_benchmark(out, _cfg(tiny_dataset_dir, iterations=4, fusion_ablation=False), jobs=1, threads=1,

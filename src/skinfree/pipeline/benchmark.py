@@ -156,8 +156,12 @@ def _train_unit(method: str, garment: str, data: str, out: str, cfg: BenchmarkCo
         conf: dict = {}
         if m.role in IMAGE_BASELINES:
             conf = {"train_config": cfg.train_config, "train_overrides": cfg.network_overrides()}
+        done = Path(out) / "baseline.json"
+        before = done.stat().st_mtime_ns if done.exists() else None
         fit_baseline(m.role, data, garment, out, config=conf, overrides=cfg.baseline_settings(method),
-                         progress=False)
+                     progress=False)
+        if before is not None and done.stat().st_mtime_ns == before:
+            return 0.0  # a finished baseline kept as it was: its training minutes stay what they were
     return time.perf_counter() - t0
 
 
