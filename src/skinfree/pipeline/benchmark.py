@@ -333,16 +333,16 @@ def _check_garments(ds, garments: list[str], skip_failed: bool = False) -> tuple
     for g in garments:
         planned = [c for c, info in ds.planned_clips.items() if info["template"] == g]
         unfinished = sorted(set(planned) - set(ds.clip_ids(split=None, template=g)))
-        failed = [c for c in unfinished if ds.failed_path(c).exists()]
+        failed = {c: read_json(ds.failed_path(c)).get("error", "") for c in unfinished if ds.failed_path(c).exists()}
         waiting = [c for c in unfinished if c not in failed]
         if waiting:
             raise SkinfreeError(f"{len(waiting)} of the {len(planned)} clips of {g!r} in {ds.root} are not "
                                 f"simulated yet (e.g. {waiting[0]}); finish them with skinfree data generate")
         if failed and not skip_failed:
-            why = read_json(ds.failed_path(failed[0])).get("error", "")
+            first = next(iter(failed))
             raise SkinfreeError(f"{len(failed)} of the {len(planned)} clips of {g!r} in {ds.root} failed to "
-                                f"simulate ({failed[0]}: {why}); --skip-failed benchmarks without them")
-        left_out.update({c: read_json(ds.failed_path(c)).get("error", "") for c in failed})
+                                f"simulate ({first}: {failed[first]}); --skip-failed benchmarks without them")
+        left_out.update(failed)
     return list(garments), left_out
 
 
